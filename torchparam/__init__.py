@@ -1,0 +1,11 @@
+"""torchparam: reinforcement learning in parameterized action spaces with active exploration."""
+
+from torchparam.agent import ParamActorCritic
+from torchparam.envs import EngagementTask
+from torchparam.explore import ExplorationModule, FixedExplorer
+from torchparam.spaces import ParamAction, ParamActionSpace
+
+__version__ = "0.1.0"
+
+__all__ = ["EngagementTask", "ExplorationModule", "FixedExplorer", "ParamAction", "ParamActionSpace",
+           "ParamActorCritic", "__version__"]

@@ -1,0 +1,110 @@
+"""Typed config schemas registered in Hydra's ConfigStore, and the project's one ``instantiate`` helper."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from hydra.utils import instantiate
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+
+@dataclass
+class EngagementEnvConfig:
+    """``env=engagement``: the paper's single-state task (see :class:`torchparam.envs.engagement.EngagementTask`)."""
+
+    _target_: str = "torchparam.envs.engagement.EngagementTask"
+    reward: str = "paper"
+    params: str = "continuous"
+    grid_points: int = 41
+    features: str = "bias"
+    num_actions: int = 6
+    low: float = -100.0
+    high: float = 100.0
+    e0: float = 5.0
+    e_min: float = 0.0
+    e_max: float = 10.0
+    eta_up: float = 0.1
+    eta_down: float = 0.05
+    sigma_star: float = 10.0
+    lam: float = 0.7
+    switch_period: int = 1000
+    alternate: List[Any] = field(
+        default_factory=lambda: [{"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}]
+    )
+    schedule: Optional[List[Any]] = None
+
+
+@dataclass
+class ActorCriticConfig:
+    """``agent=actor_critic`` (see :class:`torchparam.agent.ParamActorCritic`)."""
+
+    _target_: str = "torchparam.agent.ParamActorCritic"
+    gamma: float = 0.9
+    alpha_q: float = 0.1
+    alpha_critic: float = 0.1
+    alpha_actor: float = 0.1
+    actor_rule: str = "delta"
+    hidden: List[int] = field(default_factory=list)
+    activation: str = "tanh"
+    init_scale: float = 1.0
+    theta_init: Any = 0.0
+    grad: str = "auto"
+
+
+@dataclass
+class FixedExplorerConfig:
+    """``explorer=fixed`` (see :class:`torchparam.explore.fixed.FixedExplorer`)."""
+
+    _target_: str = "torchparam.explore.fixed.FixedExplorer"
+    beta: float = 4.0
+    sigma: float = 20.0
+    clamp: Optional[float] = 700.0
+
+
+@dataclass
+class RunConfig:
+    """The top level of ``python -m torchparam.run``."""
+
+    env: Any = MISSING
+    agent: Any = MISSING
+    explorer: Any = MISSING
+    seed: int = 0
+    runs: int = 10
+    steps: int = 4000
+    device: str = "cpu"
+    progress: bool = True
+    flush_every: int = 1000
+    figure: bool = True
+
+
+#: (group, name, schema): each YAML file in ``conf/GROUP/`` extends the schema ``NAME_schema``.
+SCHEMAS = [
+    ("env", "engagement", EngagementEnvConfig),
+    ("agent", "actor_critic", ActorCriticConfig),
+    ("explorer", "fixed", FixedExplorerConfig),
+]
+
+
+def register_configs() -> None:
+    """Register every schema in Hydra's ConfigStore (safe to call more than once)."""
+    cs = ConfigStore.instance()
+    cs.store(name="run_schema", node=RunConfig)
+    for group, name, node in SCHEMAS:
+        cs.store(group=group, name=f"{name}_schema", node=node)
+
+
+def build(node: DictConfig, **kwargs: Any) -> Any:
+    """Instantiate a config node (the project's one call to Hydra's ``instantiate``).
+
+    Args:
+        node: a config node with a ``_target_``.
+        **kwargs: run-time arguments the config does not hold (runs, spaces, generators).
+    """
+    return instantiate(node, _convert_="all", **kwargs)
+
+
+def to_container(cfg: DictConfig) -> dict:
+    """The resolved config as plain Python (for summaries and logs)."""
+    return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]

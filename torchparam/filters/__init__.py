@@ -1,0 +1,1 @@
+"""Batched tensor filters used by the explorers."""

@@ -1,0 +1,106 @@
+"""Pure tensor maths of the method, with shape checks: TD errors, softmax choice, CACLA steps."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+#: The authors' code clamps beta * value at this level before exponentiating.
+LOGIT_CLAMP = 700.0
+
+
+def _check(name: str, x: Tensor, shape: tuple[int, ...]) -> None:
+    if x.shape != shape:
+        raise ValueError(f"{name} must have shape {list(shape)}, got {list(x.shape)}")
+
+
+def td_error(reward: Tensor, value: Tensor, next_value: Tensor, terminated: Tensor, gamma: float | Tensor) -> Tensor:
+    """One-step TD error ``r + gamma * V(s') * (1 - terminated) - V(s)``.
+
+    Bootstraps through truncation (a time limit is not a terminal state), never through termination.
+
+    Args:
+        reward, value, next_value: ``[R]``.
+        terminated: ``[R]`` bool.
+        gamma: discount in [0, 1], a float or ``[R]``.
+
+    Returns:
+        ``[R]`` TD errors.
+    """
+    runs = reward.shape
+    _check("value", value, runs)
+    _check("next_value", next_value, runs)
+    _check("terminated", terminated, runs)
+    bootstrap = next_value.masked_fill(terminated, 0.0)
+    return reward + gamma * bootstrap - value
+
+
+def q_learning_error(
+    reward: Tensor, q: Tensor, next_q: Tensor, action: Tensor, terminated: Tensor, gamma: float | Tensor
+) -> Tensor:
+    """Q-learning TD error ``r + gamma * max_b Q(s', b) - Q(s, a)`` (paper eq. 1), ``[R]``."""
+    if q.ndim != 2:
+        raise ValueError(f"q must be [R, K], got {list(q.shape)}")
+    _check("next_q", next_q, tuple(q.shape))
+    _check("action", action, (q.shape[0],))
+    q_sa = q.gather(1, action.unsqueeze(1)).squeeze(1)
+    return td_error(reward, q_sa, next_q.max(dim=1).values, terminated, gamma)
+
+
+def boltzmann_logits(values: Tensor, beta: Tensor, clamp: float | None = LOGIT_CLAMP) -> Tensor:
+    """Logits ``beta * value`` of the Boltzmann softmax (paper eq. 2), clamped like the authors' code.
+
+    Args:
+        values: ``[R, K]`` action values (Q-values, possibly plus bonuses).
+        beta: ``[R]`` inverse temperatures.
+        clamp: upper bound on ``beta * value``; ``None`` disables it.
+    """
+    if values.ndim != 2:
+        raise ValueError(f"values must be [R, K], got {list(values.shape)}")
+    _check("beta", beta, (values.shape[0],))
+    logits = beta.unsqueeze(1) * values
+    return logits.clamp(max=clamp) if clamp is not None else logits
+
+
+def sample_categorical(logits: Tensor, generator: torch.Generator | None) -> tuple[Tensor, Tensor]:
+    """Draw one action per run from ``softmax(logits)``.
+
+    Returns:
+        ``(action [R] long, probs [R, K])``.
+    """
+    probs = torch.softmax(logits, dim=-1)
+    return torch.multinomial(probs, 1, generator=generator).squeeze(1), probs
+
+
+def actor_step(
+    delta: Tensor, executed: Tensor, theta: Tensor, lr: float | Tensor, rule: str = "delta"
+) -> Tensor:
+    """The actor's step on its output for the executed action (paper eq. 4).
+
+    ``rule="delta"`` (the paper, after Caluwaerts et al. 2012): ``lr * delta * (x - theta)`` on every step.
+    ``rule="cacla"`` (van Hasselt & Wiering 2007): ``lr * (x - theta)`` only where ``delta > 0``.
+
+    Args:
+        delta: ``[R]`` critic TD errors.
+        executed: ``[R, P]`` executed parameters x.
+        theta: ``[R, P]`` the actor's parameters of the executed action.
+        lr: actor learning rate alpha_A.
+        rule: ``"delta"`` or ``"cacla"``.
+
+    Returns:
+        ``[R, P]`` coefficients for the gradient step on ``theta``.
+    """
+    _check("executed", executed, tuple(theta.shape))
+    _check("delta", delta, (theta.shape[0],))
+    diff = executed - theta
+    if rule == "delta":
+        return lr * delta.unsqueeze(1) * diff
+    if rule == "cacla":
+        return lr * (delta > 0).unsqueeze(1).to(diff.dtype) * diff
+    raise ValueError(f"actor rule must be 'delta' or 'cacla', got {rule!r}")
+
+
+def one_hot_coefficient(index: Tensor, value: Tensor, size: int) -> Tensor:
+    """``[R, size]`` zeros with ``value[r]`` at ``index[r]``: a step on one output of a network."""
+    out = torch.zeros(index.shape[0], size, dtype=value.dtype, device=value.device)
+    return out.scatter_(1, index.unsqueeze(1), value.unsqueeze(1))

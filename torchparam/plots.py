@@ -1,0 +1,117 @@
+"""Figure-1 and Figure-2 style pictures of recorded runs (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = plt.get_cmap("tab10").colors
+
+
+def switch_steps(optimal_action: np.ndarray, optimal_param: np.ndarray) -> list[int]:
+    """Steps at which the optimal tuple changes."""
+    change = (np.diff(optimal_action) != 0) | (np.diff(optimal_param) != 0)
+    return (np.flatnonzero(change) + 1).tolist()
+
+
+def _mark_switches(ax, switches: Sequence[int]) -> None:
+    for s in switches:
+        ax.axvline(s, color="0.6", lw=0.8, ls="--", zorder=0)
+
+
+def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
+    """A Figure-1-style picture of one run: engagement, parameters, action choice, exploration.
+
+    Args:
+        arrays: the contents of ``metrics.npz``.
+        run: which run's parameters and choices to draw (engagement also shows the mean over runs).
+        title: figure title.
+
+    Returns:
+        A matplotlib figure.
+    """
+    eng = arrays.get("engagement", arrays["reward"])
+    steps = np.arange(eng.shape[1])
+    has_schedule = "optimal_action" in arrays
+    switches = switch_steps(arrays["optimal_action"], arrays["optimal_param"]) if has_schedule else []
+    featured = sorted(set(arrays["optimal_action"].tolist())) if has_schedule else list(range(arrays["prob"].shape[2]))
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, height_ratios=[1.2, 1.5, 1, 1])
+
+    ax = axes[0]
+    label = "engagement" if "engagement" in arrays else "reward"
+    if eng.shape[0] > 1:
+        mean, sd = np.nanmean(eng, 0), np.nanstd(eng, 0)
+        ax.fill_between(steps, mean - sd, mean + sd, color="C3", alpha=0.2, lw=0)
+        ax.plot(steps, mean, color="C3", lw=1.2, label=f"mean of {eng.shape[0]} runs")
+    ax.plot(steps, eng[run], color="k", lw=0.6, label=f"run {run}")
+    ax.set_ylabel(label)
+    if label == "engagement":
+        ax.set_ylim(0, 10.2)
+    ax.legend(loc="lower right", fontsize=8)
+
+    ax = axes[1]
+    action, param = arrays["action"][run], arrays["param"][run]
+    param = param if param.ndim == 1 else param[:, 0]
+    theta = arrays["theta"][run]
+    theta = theta if theta.ndim == 2 else theta[..., 0]
+    for k in featured:
+        c = COLORS[k % len(COLORS)]
+        chosen = action == k
+        ax.scatter(steps[chosen], param[chosen], s=3, color=c, alpha=0.5, lw=0)
+        ax.plot(steps, theta[:, k], color=c, lw=1.5, label=f"theta a{k + 1}")
+    if has_schedule:
+        ax.step(steps, arrays["optimal_param"], where="post", color="k", lw=0.8, ls=":", label="mu*")
+    ax.set_ylabel("parameter")
+    ax.legend(loc="upper right", fontsize=8, ncol=len(featured) + 1)
+
+    ax = axes[2]
+    prob = np.nanmean(arrays["prob"], 0)
+    for k in range(prob.shape[1]):
+        lw, alpha = (1.5, 1.0) if k in featured else (0.7, 0.5)
+        ax.plot(steps, prob[:, k], color=COLORS[k % len(COLORS)], lw=lw, alpha=alpha, label=f"a{k + 1}")
+    ax.set_ylabel("P(action)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(loc="upper right", fontsize=7, ncol=prob.shape[1])
+
+    ax = axes[3]
+    ax.plot(steps, np.nanmean(arrays["beta"], 0), color="C0", lw=1.2)
+    ax.set_ylabel("beta", color="C0")
+    ax2 = ax.twinx()
+    ax2.plot(steps, np.nanmean(arrays["sigma"].reshape(eng.shape[0], len(steps), -1)[..., 0], 0), color="C1", lw=1.2)
+    ax2.set_ylabel("sigma", color="C1")
+    ax.set_xlabel("step")
+    for a in axes:
+        _mark_switches(a, switches)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def comparison_figure(curves: Mapping[str, np.ndarray], switches: Sequence[int] = (), ylabel: str = "engagement"):
+    """A Figure-2-style picture: mean +- sd over runs of one ``[R, T]`` curve per model."""
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for i, (name, curve) in enumerate(curves.items()):
+        steps = np.arange(curve.shape[1])
+        mean, sd = np.nanmean(curve, 0), np.nanstd(curve, 0)
+        ax.fill_between(steps, mean - sd, mean + sd, color=COLORS[i % len(COLORS)], alpha=0.2, lw=0)
+        ax.plot(steps, mean, color=COLORS[i % len(COLORS)], lw=1.2, label=f"{name} (n={curve.shape[0]})")
+    _mark_switches(ax, switches)
+    ax.set_xlabel("step")
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path: Path) -> None:
+    """Save a figure as PNG and release it."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

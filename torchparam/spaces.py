@@ -1,0 +1,138 @@
+"""Parameterized action spaces: K discrete actions, each with P continuous parameters."""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+
+class ParamAction(NamedTuple):
+    """One parameterized action per run.
+
+    Attributes:
+        action: discrete action index, ``[R]`` long, 0-based (the paper's a1 is 0).
+        param: the executed parameters of that action, ``[R, P]``.
+    """
+
+    action: Tensor
+    param: Tensor
+
+
+class ParamActionSpace:
+    """K discrete actions, each carrying P bounded continuous parameters.
+
+    Every action has the same number of parameters P (actions with fewer parameters pad theirs
+    and ignore the padding). Parameters are continuous within ``[low, high]`` or, when ``grid``
+    is given, restricted to the points of that grid (the authors' MATLAB code uses 41 points).
+
+    Args:
+        low: lower bounds, ``[K, P]``.
+        high: upper bounds, ``[K, P]``; must exceed ``low`` everywhere.
+        grid: optional 1-D tensor of allowed parameter values (shared by all actions).
+
+    >>> space = ParamActionSpace.uniform(6, 1, -100.0, 100.0)
+    >>> space.num_actions, space.num_params
+    (6, 1)
+    """
+
+    def __init__(self, low: Tensor, high: Tensor, grid: Tensor | None = None):
+        low = torch.as_tensor(low, dtype=torch.float32)
+        high = torch.as_tensor(high, dtype=torch.float32)
+        if low.ndim != 2 or low.shape != high.shape:
+            raise ValueError(
+                f"ParamActionSpace: low and high must both be [K, P], got {tuple(low.shape)} and {tuple(high.shape)}"
+            )
+        if not bool((high > low).all()):
+            raise ValueError(f"ParamActionSpace: every bound must have low < high, got low={low.tolist()} high={high.tolist()}")
+        if grid is not None:
+            grid = torch.as_tensor(grid, dtype=torch.float32).flatten()
+            if grid.numel() < 2:
+                raise ValueError(f"ParamActionSpace: grid needs at least 2 points, got {grid.numel()}")
+            grid = grid.sort().values
+        self.low, self.high, self.grid = low, high, grid
+
+    @classmethod
+    def uniform(cls, num_actions: int, num_params: int, low: float, high: float, grid_points: int | None = None):
+        """K actions with identical bounds; ``grid_points`` evenly spaced values when given."""
+        if num_actions < 1 or num_params < 1:
+            raise ValueError(f"ParamActionSpace: need num_actions >= 1 and num_params >= 1, got {num_actions}, {num_params}")
+        lo = torch.full((num_actions, num_params), float(low))
+        hi = torch.full((num_actions, num_params), float(high))
+        grid = torch.linspace(float(low), float(high), grid_points) if grid_points else None
+        return cls(lo, hi, grid)
+
+    @property
+    def num_actions(self) -> int:
+        return self.low.shape[0]
+
+    @property
+    def num_params(self) -> int:
+        return self.low.shape[1]
+
+    def to(self, device: torch.device | str) -> "ParamActionSpace":
+        grid = None if self.grid is None else self.grid.to(device)
+        return ParamActionSpace(self.low.to(device), self.high.to(device), grid)
+
+    def bounds_of(self, action: Tensor) -> tuple[Tensor, Tensor]:
+        """Bounds of the chosen actions, each ``[R, P]``."""
+        return self.low.to(action.device)[action], self.high.to(action.device)[action]
+
+    def clip(self, action: Tensor, param: Tensor) -> Tensor:
+        """Clip parameters into the chosen actions' bounds (snapped to the grid when there is one)."""
+        low, high = self.bounds_of(action)
+        param = torch.maximum(torch.minimum(param, high), low)
+        if self.grid is not None:
+            grid = self.grid.to(param.device)
+            param = grid[(param.unsqueeze(-1) - grid).abs().argmin(-1)]
+        return param
+
+    def gaussian(self, action: Tensor, mean: Tensor, sigma: Tensor, generator: torch.Generator | None) -> Tensor:
+        """Draw the parameters of ``action`` from N(mean, sigma^2), kept within the action's bounds.
+
+        Continuous spaces clip the Gaussian draw. Grid spaces evaluate the Gaussian on the grid
+        and renormalise (the authors' code); the normalisation runs in log space, so a centre far
+        outside the grid selects the nearest grid point instead of underflowing to all zeros.
+
+        Args:
+            action: ``[R]`` chosen actions.
+            mean: ``[R, P]`` centres (the actor's parameters of the chosen actions).
+            sigma: ``[R, P]`` widths, > 0.
+            generator: the source of randomness.
+
+        Returns:
+            ``[R, P]`` executed parameters.
+        """
+        if self.grid is None:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            return self.clip(action, mean + sigma * noise)
+        grid = self.grid.to(mean.device, mean.dtype)
+        low, high = self.bounds_of(action)
+        logits = -((grid - mean.unsqueeze(-1)) ** 2) / (2.0 * sigma.unsqueeze(-1) ** 2)
+        outside = (grid < low.unsqueeze(-1)) | (grid > high.unsqueeze(-1))
+        logits = logits.masked_fill(outside, float("-inf"))
+        idx = torch.multinomial(torch.softmax(logits.flatten(0, -2), -1), 1, generator=generator)
+        return grid[idx.view(mean.shape)]
+
+    def uniform_sample(self, action: Tensor, generator: torch.Generator | None) -> Tensor:
+        """Parameters drawn uniformly within the chosen actions' bounds (on the grid when there is one)."""
+        low, high = self.bounds_of(action)
+        u = torch.rand(low.shape, generator=generator, device=low.device, dtype=low.dtype)
+        return self.clip(action, low + u * (high - low))
+
+    def check(self, action: Tensor, param: Tensor, runs: int) -> None:
+        """Raise ``ValueError`` naming what was expected when an action batch has the wrong form."""
+        if not isinstance(action, Tensor) or action.shape != (runs,) or action.dtype not in (torch.int64, torch.int32):
+            got = f"{tuple(action.shape)} {action.dtype}" if isinstance(action, Tensor) else type(action).__name__
+            raise ValueError(f"action must be a [{runs}] integer tensor, got {got}")
+        if not isinstance(param, Tensor) or param.shape != (runs, self.num_params) or not param.is_floating_point():
+            got = f"{tuple(param.shape)} {param.dtype}" if isinstance(param, Tensor) else type(param).__name__
+            raise ValueError(f"param must be a [{runs}, {self.num_params}] float tensor, got {got}")
+        if bool(((action < 0) | (action >= self.num_actions)).any()):
+            raise ValueError(f"action must lie in [0, {self.num_actions - 1}], got values {action.unique().tolist()}")
+
+
+def action_names(num_actions: int) -> Sequence[str]:
+    """The paper's 1-based names a1..aK, for logs and configs."""
+    return [f"a{k + 1}" for k in range(num_actions)]

@@ -66,8 +66,11 @@ class ParamActorCritic(nn.Module):
         if actor_rule not in ACTOR_RULES:
             raise ValueError(f"agent.actor_rule must be one of {list(ACTOR_RULES)}, got {actor_rule!r}")
         k, p = space.num_actions, space.num_params
-        self.space, self.gamma, self.actor_rule = space, gamma, actor_rule
-        self.alpha_q, self.alpha_critic, self.alpha_actor = alpha_q, alpha_critic, alpha_actor
+        self.space, self.actor_rule = space, actor_rule
+        # hyper-parameters are [R] buffers, so one process can run a different setting in every run
+        for name, value in (("gamma", gamma), ("alpha_q", alpha_q), ("alpha_critic", alpha_critic),
+                            ("alpha_actor", alpha_actor)):
+            self.register_buffer(name, torch.full((runs,), float(value)))
         net = dict(hidden=tuple(hidden), activation=activation, init_scale=init_scale, grad=grad, generator=generator)
         self.qhead = QHead(runs, obs_dim, k, **net)
         self.critic = Critic(runs, obs_dim, **net)

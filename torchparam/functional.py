@@ -84,7 +84,7 @@ def actor_step(
         delta: ``[R]`` critic TD errors.
         executed: ``[R, P]`` executed parameters x.
         theta: ``[R, P]`` the actor's parameters of the executed action.
-        lr: actor learning rate alpha_A.
+        lr: actor learning rate alpha_A, a float or ``[R]``.
         rule: ``"delta"`` or ``"cacla"``.
 
     Returns:
@@ -93,6 +93,8 @@ def actor_step(
     _check("executed", executed, tuple(theta.shape))
     _check("delta", delta, (theta.shape[0],))
     diff = executed - theta
+    if isinstance(lr, Tensor):
+        lr = lr.unsqueeze(-1)
     if rule == "delta":
         return lr * delta.unsqueeze(1) * diff
     if rule == "cacla":

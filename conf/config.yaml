@@ -15,3 +15,12 @@ device: cpu      # or cuda
 progress: true   # tqdm bar (quiet when stderr is not a terminal)
 flush_every: 1000  # write TensorBoard every N steps
 figure: true     # figures/run.png and the TensorBoard figure
+checkpoint: true       # write checkpoint.pt at the end, on interrupt and on failure
+checkpoint_every: 0    # and every N steps (0: only then); TensorBoard is then flushed at checkpoints
+resume: null           # RUN_DIR: continue that run, in that directory, up to `steps`
+check_finite: true     # stop at the first NaN/inf in Q, theta, V, reward or explorer state
+
+hydra:
+  run:
+    dir: ${tp_run_dir:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}}
+  output_subdir: ${tp_output_subdir:${resume}}

@@ -16,10 +16,12 @@ ACTOR_RULES = ("delta", "cacla")
 
 
 class Update(NamedTuple):
-    """The TD errors of one update, ``[R]`` each (for logs)."""
+    """The errors of one update and the values they came from (for logs and checks)."""
 
     q_error: Tensor
     td_error: Tensor
+    q: Tensor  # [R, K] Q-values at obs before the update
+    value: Tensor  # [R] V(obs) before the update
 
 
 class ParamActorCritic(nn.Module):
@@ -100,7 +102,8 @@ class ParamActorCritic(nn.Module):
         rows = torch.arange(reward.shape[0], device=reward.device)
         q, next_q = self.qhead(obs), self.qhead(next_obs)
         q_err = q_learning_error(reward, q, next_q, action.action, terminated, self.gamma)
-        delta = td_error(reward, self.critic(obs), self.critic(next_obs), terminated, self.gamma)
+        value = self.critic(obs)
+        delta = td_error(reward, value, self.critic(next_obs), terminated, self.gamma)
         theta = self.actor(obs) if theta is None else theta
         step = actor_step(delta, action.param, theta[rows, action.action], self.alpha_actor, self.actor_rule)
         actor_coeff = torch.zeros_like(theta)
@@ -108,4 +111,4 @@ class ParamActorCritic(nn.Module):
         self.qhead.ascend(obs, one_hot_coefficient(action.action, self.alpha_q * q_err, q.shape[1]))
         self.critic.ascend(obs, self.alpha_critic * delta)
         self.actor.ascend(obs, actor_coeff)
-        return Update(q_err, delta)
+        return Update(q_err, delta, q, value)

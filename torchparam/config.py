@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import MISSING, DictConfig, OmegaConf
 
@@ -77,6 +78,10 @@ class RunConfig:
     progress: bool = True
     flush_every: int = 1000
     figure: bool = True
+    checkpoint: bool = True
+    checkpoint_every: int = 0
+    resume: Optional[str] = None
+    check_finite: bool = True
 
 
 #: (group, name, schema): each YAML file in ``conf/GROUP/`` extends the schema ``NAME_schema``.
@@ -102,7 +107,39 @@ def build(node: DictConfig, **kwargs: Any) -> Any:
         node: a config node with a ``_target_``.
         **kwargs: run-time arguments the config does not hold (runs, spaces, generators).
     """
-    return instantiate(node, _convert_="all", **kwargs)
+    try:
+        return instantiate(node, _convert_="all", **kwargs)
+    except InstantiationException as e:
+        cause = e.__cause__
+        if isinstance(cause, ValueError):  # a constructor's own check: pass its message on as is
+            raise ConfigError(str(cause)) from cause
+        raise
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot work; the message names the key, what was expected and what came."""
+
+
+def check_run_config(cfg: DictConfig) -> None:
+    """Semantic checks of the top-level keys, before any work starts.
+
+    Raises:
+        ConfigError: naming the key, what was expected and what came.
+    """
+    for key in ("runs", "steps", "flush_every"):
+        value = cfg[key]
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ConfigError(f"{key} must be a positive integer, got {value!r}")
+    if cfg.checkpoint_every < 0:
+        raise ConfigError(f"checkpoint_every must be >= 0 (0: only at the end), got {cfg.checkpoint_every}")
+    device = str(cfg.device)
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise ConfigError(f"device must be 'cpu' or 'cuda[:N]', got {device!r}")
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device={device!r} was asked for, but this torch build sees no CUDA device")
 
 
 def to_container(cfg: DictConfig) -> dict:

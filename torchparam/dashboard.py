@@ -21,6 +21,9 @@ TAGS = {
     "prob": "agent/prob",
     "td_error": "agent/td_error",
     "q_error": "agent/q_error",
+    "q": "agent/q",
+    "value": "agent/value",
+    "clipped": "env/clipped_fraction",
 }
 
 

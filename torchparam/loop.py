@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +16,8 @@ from tqdm import tqdm
 
 from torchparam import plots
 from torchparam.agent import ParamActorCritic
-from torchparam.config import build, to_container
+from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, save_checkpoint
+from torchparam.config import ConfigError, build, check_run_config, to_container
 from torchparam.dashboard import Dashboard
 from torchparam.envs.base import TensorEnv
 from torchparam.explore.base import ExplorationModule, Transition
@@ -39,6 +42,7 @@ class Experiment:
         self.steps = steps
         self.obs = env.reset(generator)
         self.t = 0
+        self.check_finite = True
 
     @torch.no_grad()
     def step(self) -> None:
@@ -64,14 +68,45 @@ class Experiment:
             "theta": squeeze(theta),
             "td_error": update.td_error,
             "q_error": update.q_error,
+            "q": update.q,
+            "value": update.value,
             **{tag.replace("/", "_"): value for tag, value in explorer.stats().items()},
         })
         self.obs = result.obs
         self.t += 1
+        if self.check_finite:
+            self._check_finite({"reward": result.reward, "q": update.q, "value": update.value, "theta": theta,
+                                **{f"explorer.{n}": b for n, b in explorer.named_buffers()
+                                   if b.is_floating_point() and b.ndim and b.shape[0] == env.runs}})
+
+    def _check_finite(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Stop at the first non-finite value, naming the tensor, the run and the step (one host sync)."""
+        runs = self.env.runs
+        ok = torch.stack([torch.isfinite(v.reshape(runs, -1)).all(1) for v in tensors.values()])
+        if not bool(ok.all()):
+            which, run = (~ok).nonzero()[0].tolist()
+            raise NonFiniteError(f"non-finite value in {list(tensors)[which]} of run {run} at step {self.t - 1}")
+
+
+class NonFiniteError(FloatingPointError):
+    """A value of the learning state became NaN or infinite; the message names tensor, run and step."""
+
+
+class Interrupted(Exception):
+    """The run was stopped by SIGINT or SIGTERM after saving everything; carries what is needed to resume."""
+
+    def __init__(self, out_dir: Path, step: int, steps: int, signum: int):
+        super().__init__(f"interrupted by signal {signum} at step {step} of {steps}")
+        self.out_dir, self.step, self.steps, self.signum = out_dir, step, steps, signum
+
+    @property
+    def resume_command(self) -> str:
+        return f"python -m torchparam.run resume={self.out_dir} steps={self.steps}"
 
 
 def build_experiment(cfg: DictConfig) -> Experiment:
     """Compose environment, agent and explorer from a config (``cfg.runs`` runs on ``cfg.device``)."""
+    check_run_config(cfg)
     device = torch.device(cfg.device)
     generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
     env = build(cfg.env, runs=cfg.runs, device=device)
@@ -80,7 +115,9 @@ def build_experiment(cfg: DictConfig) -> Experiment:
                      num_params=env.space.num_params).to(device)
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
-    return Experiment(env, agent, explorer, int(cfg.steps), generator)
+    exp = Experiment(env, agent, explorer, int(cfg.steps), generator)
+    exp.check_finite = bool(cfg.check_finite)
+    return exp
 
 
 def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -> dict[str, Any]:
@@ -108,39 +145,110 @@ def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -
     return out
 
 
-def run_experiment(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
-    """Run a configured experiment and write its artifacts into ``out_dir``.
+def resume_config(cfg: DictConfig, state: dict[str, Any]) -> DictConfig:
+    """The checkpointed run's config, with the keys a resume may change taken from ``cfg``."""
+    saved = OmegaConf.create(state["config"])
+    if cfg.steps <= state["t"]:
+        raise ConfigError(f"resume: steps must exceed the {state['t']} steps already done, got steps={cfg.steps}")
+    for key in ("steps", "progress", "flush_every", "checkpoint", "checkpoint_every", "resume"):
+        saved[key] = cfg[key]
+    return saved
 
-    Whatever happens inside the loop, everything recorded up to the failing step is written
-    (``metrics.npz``, ``summary.json``, TensorBoard, the figure) before the error propagates.
+
+def run_experiment(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
+    """Run a configured experiment (or resume one) and write its artifacts into ``out_dir``.
+
+    Whatever happens inside the loop, everything recorded up to the last step is written
+    (``metrics.npz``, ``summary.json``, TensorBoard, the figure, a checkpoint) before the error
+    propagates; a failure also writes ``error.txt``. SIGINT and SIGTERM stop the loop cleanly and
+    raise :class:`Interrupted`.
 
     Returns:
         The summary (also written to ``summary.json``).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    exp = build_experiment(cfg)
-    dashboard = Dashboard(out_dir / "tb", exp.env.space.num_actions)
-    dashboard.add_config(OmegaConf.to_yaml(cfg))
-    quiet = not cfg.progress or not sys.stderr.isatty()
-    summary: dict[str, Any] = {}
     try:
-        with tqdm(total=exp.steps, disable=quiet, desc="torchparam", unit="step") as bar:
-            while exp.t < exp.steps:
-                exp.step()
-                bar.update()
-                if exp.t % cfg.flush_every == 0:
-                    dashboard.write(exp.recorder.arrays(exp.t), exp.t)
-    finally:
-        summary = write_artifacts(exp, cfg, out_dir, dashboard)
-    return summary
+        state = load_checkpoint(Path(cfg.resume) / CHECKPOINT) if cfg.resume else None
+        if state is not None:
+            cfg = resume_config(cfg, state)
+        exp = build_experiment(cfg)
+        if state is not None:
+            restore(exp, state)
+    except BaseException as error:
+        write_failure(out_dir, error)
+        raise
+    config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
+    dashboard = Dashboard(out_dir / "tb", exp.env.space.num_actions)
+    if state is None:
+        dashboard.add_config(config_yaml)
+    dashboard.written = state["tb_written"] if state is not None else 0
+    quiet = not cfg.progress or not sys.stderr.isatty()
+    failure: BaseException | None = None
+    with _signals_as_interrupts() as signals:
+        try:
+            with tqdm(total=exp.steps, initial=exp.t, disable=quiet, desc="torchparam", unit="step") as bar:
+                while exp.t < exp.steps:
+                    exp.step()
+                    bar.update()
+                    if cfg.checkpoint and cfg.checkpoint_every and exp.t % cfg.checkpoint_every == 0:
+                        save_checkpoint(out_dir / CHECKPOINT, exp, config_yaml, exp.t)
+                        dashboard.write(exp.recorder.arrays(exp.t), exp.t)
+                    elif exp.t % cfg.flush_every == 0 and not (cfg.checkpoint and cfg.checkpoint_every):
+                        dashboard.write(exp.recorder.arrays(exp.t), exp.t)
+        except BaseException as error:
+            failure = error
+        finally:
+            if cfg.checkpoint:
+                save_checkpoint(out_dir / CHECKPOINT, exp, config_yaml, exp.t)
+            summary = write_artifacts(exp, cfg, out_dir, dashboard, status="ok" if failure is None else "failed")
+    if failure is None:
+        return summary
+    if isinstance(failure, KeyboardInterrupt):
+        summary["status"] = "interrupted"
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        raise Interrupted(out_dir, exp.t, exp.steps, signals.received or signal.SIGINT) from failure
+    write_failure(out_dir, failure)
+    raise failure
 
 
-def write_artifacts(exp: Experiment, cfg: DictConfig, out_dir: Path, dashboard: Dashboard) -> dict[str, Any]:
+def write_failure(out_dir: Path, error: BaseException) -> None:
+    """``error.txt``: the exception's type and message on the first line, then the traceback."""
+    lines = traceback.format_exception(type(error), error, error.__traceback__)
+    (Path(out_dir) / "error.txt").write_text(f"{type(error).__name__}: {error}\n\n" + "".join(lines))
+
+
+class _signals_as_interrupts:
+    """Turn SIGTERM into KeyboardInterrupt for the loop's duration (SIGINT already is one)."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self.previous: Any = None
+
+    def _handle(self, signum, frame):
+        self.received = signum
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        try:
+            self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGTERM, signal.SIGINT)}
+        except ValueError:  # not the main thread: leave the signals alone
+            self.previous = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous:
+            for s, handler in self.previous.items():
+                signal.signal(s, handler)
+        return False
+
+
+def write_artifacts(exp: Experiment, cfg: DictConfig, out_dir: Path, dashboard: Dashboard,
+                    status: str = "ok") -> dict[str, Any]:
     """Save ``metrics.npz``, ``summary.json``, the TensorBoard tail and ``figures/run.png`` of steps done."""
     arrays = exp.recorder.arrays(exp.t)
     save_npz(out_dir / "metrics.npz", arrays)
-    summary = summarize(arrays, cfg, exp.t)
+    summary = {"status": status, **summarize(arrays, cfg, exp.t)}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     try:
         dashboard.write(arrays, exp.t)

@@ -53,14 +53,32 @@ class Recorder:
             self.shared.add(name)
         return buf
 
+    def arrays_torch(self, upto: int | None = None) -> dict[str, Tensor]:
+        """CPU tensor copies of the first ``upto`` steps (all by default)."""
+        upto = self.steps if upto is None else upto
+        return {name: (buf[:upto] if name in self.shared else buf[:, :upto]).cpu().clone()
+                for name, buf in self.buffers.items()}
+
     def arrays(self, upto: int | None = None) -> dict[str, np.ndarray]:
         """Numpy copies of the first ``upto`` steps (all by default)."""
-        upto = self.steps if upto is None else upto
-        out = {}
-        for name, buf in self.buffers.items():
-            part = buf[:upto] if name in self.shared else buf[:, :upto]
-            out[name] = part.cpu().numpy()
-        return out
+        return {name: t.numpy() for name, t in self.arrays_torch(upto).items()}
+
+    def load(self, arrays: dict[str, Tensor], shared: set[str], device: torch.device | str = "cpu") -> None:
+        """Refill the buffers from saved steps (for a resume; the capacity may have grown)."""
+        self.buffers, self.shared = {}, set()
+        for name, saved in arrays.items():
+            per_run = name not in shared
+            upto = saved.shape[1] if per_run else saved.shape[0]
+            if upto == 0:
+                continue
+            if upto > self.steps:
+                raise ValueError(f"resume: the checkpoint holds {upto} steps, more than steps={self.steps}")
+            example = saved[:, 0] if per_run else saved[0]
+            buf = self._allocate(name, example.to(device), per_run)
+            if per_run:
+                buf[:, :upto] = saved.to(device)
+            else:
+                buf[:upto] = saved.to(device)
 
 
 def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import importlib.util
+import math
+import os
+import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-from torchparam.config import register_configs
-from torchparam.loop import run_experiment
+from torchparam.config import ConfigError, register_configs
+from torchparam.loop import Interrupted, run_experiment
 
 
 def config_path() -> str:
@@ -24,16 +27,41 @@ def config_path() -> str:
 
 
 register_configs()
+# resume=RUN_DIR continues in RUN_DIR; Hydra's record of the resuming call goes to .hydra-resume/
+OmegaConf.register_new_resolver("tp_run_dir", lambda resume, default: resume or default, replace=True)
+OmegaConf.register_new_resolver("tp_output_subdir", lambda resume: ".hydra-resume" if resume else ".hydra",
+                                replace=True)
+
+
+def _full_error() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR") == "1"
 
 
 @hydra.main(version_base="1.3", config_path=config_path(), config_name="config")
-def main(cfg: DictConfig) -> None:
+def main(cfg: DictConfig) -> float:
+    """Run the experiment; return its mean engagement (or reward), the value Optuna sweeps maximise."""
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    summary = run_experiment(cfg, out_dir)
+    try:
+        summary = run_experiment(cfg, out_dir)
+    except ConfigError as error:
+        if _full_error():
+            raise
+        print(f"torchparam: config error: {error}", file=sys.stderr)
+        sys.exit(2)
+    except FloatingPointError as error:  # the finite guard or the Kalman filter: a numerical failure, artifacts kept
+        if _full_error():
+            raise
+        print(f"torchparam: stopped: {error}; everything recorded up to then is in {out_dir}", file=sys.stderr)
+        sys.exit(3)
+    except Interrupted as stop:
+        print(f"torchparam: {stop}; everything up to step {stop.step} is saved in {stop.out_dir}", file=sys.stderr)
+        print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)
+        sys.exit(128 + int(stop.signum))
     key = summary.get("metric", "engagement")
-    if f"mean_{key}" in summary:
-        print(f"torchparam: mean {key} {summary[f'mean_{key}']:.3f} over {summary['runs']} runs")
+    value = summary.get(f"mean_{key}", math.nan)
+    print(f"torchparam: mean {key} {value:.3f} over {summary['runs']} runs")
     print(f"torchparam: outputs in {out_dir}")
+    return float(value)
 
 
 if __name__ == "__main__":

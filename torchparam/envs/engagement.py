@@ -30,6 +30,9 @@ class EngagementTask(TensorEnv):
     Rewards: ``"paper"``: r = (1 - lam) E' + lam (E' - E); ``"code"`` (the authors' MATLAB code):
     r = 0.3 (E' - e_mid) / e_mid + 0.7 * 2 (E' - E), e_mid the middle of the range.
 
+    Parameters outside ``[low, high]`` (or off the grid) are clipped (snapped) and counted in
+    ``info["clipped"]`` (TensorBoard: ``env/clipped_fraction``).
+
     Args:
         runs: R.
         reward: ``"paper"`` or ``"code"``.
@@ -59,6 +62,16 @@ class EngagementTask(TensorEnv):
             raise ValueError(f"env.features must be one of {sorted(FEATURES)}, got {features!r}")
         if not e_min < e0 <= e_max or not e_min < e_max:
             raise ValueError(f"env: need e_min < e0 <= e_max, got e_min={e_min}, e0={e0}, e_max={e_max}")
+        if not low < high:
+            raise ValueError(f"env: need low < high, got low={low}, high={high}")
+        if not isinstance(num_actions, int) or num_actions < 1:
+            raise ValueError(f"env.num_actions must be a positive integer, got {num_actions!r}")
+        if params == "grid" and grid_points < 2:
+            raise ValueError(f"env.grid_points must be >= 2, got {grid_points}")
+        if not 0.0 <= lam <= 1.0:
+            raise ValueError(f"env.lam must lie in [0, 1], got {lam}")
+        if eta_up < 0 or eta_down < 0:
+            raise ValueError(f"env.eta_up and env.eta_down must be >= 0, got {eta_up}, {eta_down}")
         if sigma_star <= 0:
             raise ValueError(f"env.sigma_star must be > 0, got {sigma_star}")
         self.runs = runs
@@ -94,6 +107,7 @@ class EngagementTask(TensorEnv):
         self.space.check(action.action, action.param, self.runs)
         a_star, mu_star = self.schedule.at(self.t)
         x = self.space.clip(action.action, action.param)[:, 0]
+        clipped = (x != action.param[:, 0]).to(x.dtype)  # out of bounds (or off the grid): counted, then clipped
         e = self.engagement
         h = self.reengagement(x, mu_star)
         up = e + self.eta_up * (self.e_max - e) * h
@@ -109,7 +123,7 @@ class EngagementTask(TensorEnv):
         self.engagement = e_next
         self.t += 1
         no = torch.zeros(self.runs, dtype=torch.bool, device=self.device)
-        return StepResult(self.feature, reward, no, no, self.feature, {"engagement": e_next})
+        return StepResult(self.feature, reward, no, no, self.feature, {"engagement": e_next, "clipped": clipped})
 
     def state_dict(self) -> dict[str, Tensor]:
         return {"engagement": self.engagement.clone(), "t": torch.tensor(self.t)}

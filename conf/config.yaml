@@ -19,6 +19,7 @@ checkpoint: true       # write checkpoint.pt at the end, on interrupt and on fai
 checkpoint_every: 0    # and every N steps (0: only then); TensorBoard is then flushed at checkpoints
 resume: null           # RUN_DIR: continue that run, in that directory, up to `steps`
 check_finite: true     # stop at the first NaN/inf in Q, theta, V, reward or explorer state
+sweep: {agent: {}, explorer: {}}   # e.g. +sweep.explorer.sigma=[5,10,19]: a grid on the run axis, `runs` runs per combination
 
 hydra:
   run:

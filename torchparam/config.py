@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from hydra.errors import InstantiationException
@@ -65,6 +65,14 @@ class FixedExplorerConfig:
 
 
 @dataclass
+class SweepConfig:
+    """A grid on the run axis: ``+sweep.explorer.sigma=[5,10,19]`` gives each value ``runs`` runs of its own."""
+
+    agent: Dict[str, List[Any]] = field(default_factory=dict)
+    explorer: Dict[str, List[Any]] = field(default_factory=dict)
+
+
+@dataclass
 class RunConfig:
     """The top level of ``python -m torchparam.run``."""
 
@@ -82,6 +90,7 @@ class RunConfig:
     checkpoint_every: int = 0
     resume: Optional[str] = None
     check_finite: bool = True
+    sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 
 
 #: (group, name, schema): each YAML file in ``conf/GROUP/`` extends the schema ``NAME_schema``.

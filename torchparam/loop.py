@@ -14,7 +14,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchparam import plots
+from torchparam import plots, sweep
 from torchparam.agent import ParamActorCritic
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, save_checkpoint
 from torchparam.config import ConfigError, build, check_run_config, to_container
@@ -43,6 +43,7 @@ class Experiment:
         self.obs = env.reset(generator)
         self.t = 0
         self.check_finite = True
+        self.per_run: dict[str, np.ndarray] = {}  # [R] arrays saved beside the trajectories (sweep values)
 
     @torch.no_grad()
     def step(self) -> None:
@@ -109,14 +110,18 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     check_run_config(cfg)
     device = torch.device(cfg.device)
     generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-    env = build(cfg.env, runs=cfg.runs, device=device)
-    agent = build(cfg.agent, runs=cfg.runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
-    explorer = build(cfg.explorer, runs=cfg.runs, num_actions=env.space.num_actions,
+    grid = {f"{group}.{key}": values for group, keys in to_container(cfg.sweep).items() for key, values in keys.items()}
+    combos = sweep.combinations(grid)
+    runs = int(cfg.runs) * len(combos)
+    env = build(cfg.env, runs=runs, device=device)
+    agent = build(cfg.agent, runs=runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
+    explorer = build(cfg.explorer, runs=runs, num_actions=env.space.num_actions,
                      num_params=env.space.num_params).to(device)
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
     exp = Experiment(env, agent, explorer, int(cfg.steps), generator)
     exp.check_finite = bool(cfg.check_finite)
+    exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
     return exp
 
 
@@ -139,6 +144,14 @@ def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -
              f"mean_{key}": float(values[:, a:b].mean()), f"sd_{key}_over_runs": float(values[:, a:b].mean(1).std())}
             for a, b in zip(bounds[:-1], bounds[1:])
         ]
+    sweep_keys = [k for k in arrays if k.startswith("sweep_")]
+    if sweep_keys:
+        table = np.stack([arrays[k] for k in sweep_keys], 1)
+        combos, index = np.unique(table, axis=0, return_inverse=True)
+        rows = [{"values": {k[len("sweep_"):]: float(f"{v:.7g}") for k, v in zip(sweep_keys, combo)},
+                 "runs": int((index == i).sum()), f"mean_{key}": float(per_run[index == i].mean()),
+                 f"sd_{key}_over_runs": float(per_run[index == i].std())} for i, combo in enumerate(combos)]
+        out["sweep"] = sorted(rows, key=lambda row: -row[f"mean_{key}"])
     container = to_container(cfg)
     out["config"] = {k: container[k] for k in ("seed", "runs", "steps", "device")}
     out["config"].update({group: container[group] for group in ("env", "agent", "explorer")})
@@ -246,7 +259,7 @@ class _signals_as_interrupts:
 def write_artifacts(exp: Experiment, cfg: DictConfig, out_dir: Path, dashboard: Dashboard,
                     status: str = "ok") -> dict[str, Any]:
     """Save ``metrics.npz``, ``summary.json``, the TensorBoard tail and ``figures/run.png`` of steps done."""
-    arrays = exp.recorder.arrays(exp.t)
+    arrays = {**exp.recorder.arrays(exp.t), **exp.per_run}
     save_npz(out_dir / "metrics.npz", arrays)
     summary = {"status": status, **summarize(arrays, cfg, exp.t)}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -87,6 +87,30 @@ class Dashboard:
     def add_figure(self, tag: str, figure) -> None:
         self.writer.add_figure(tag, figure, self.written, close=False)
 
+    def add_hparams(self, hparams: dict, metrics: dict) -> None:
+        """Log the run's hyper-parameters and final metrics for TensorBoard's HParams tab, in this run's ``tb/``.
+
+        Unlike ``SummaryWriter.add_hparams`` this writes no sub-folder, so each job of a sweep is one
+        HParams session beside its own scalars. Values that are not numbers, booleans or strings
+        (lists, None) are logged as JSON text; metrics are also written as scalars at the last step.
+
+        Args:
+            hparams: ``{"explorer.sigma": 19.0, "seed": 0, ...}`` (see :func:`torchparam.hparams.run_hparams`).
+            metrics: ``{"summary/mean_engagement": 6.1, ...}``.
+        """
+        from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+        from torchparam.hparams import scalar
+
+        values = {key: scalar(value) for key, value in hparams.items()}
+        metrics = {key: float(value) for key, value in metrics.items()}
+        file_writer = self.writer._get_file_writer()
+        for summary in hparams_summary(values, metrics):
+            file_writer.add_summary(summary, self.written)
+        for tag, value in metrics.items():
+            self.writer.add_scalar(tag, value, self.written)
+        self.writer.flush()
+
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()

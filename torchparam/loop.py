@@ -6,6 +6,7 @@ import json
 import signal
 import sys
 import traceback
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from torchparam.config import ConfigError, build, check_run_config, to_container
 from torchparam.dashboard import Dashboard
 from torchparam.envs.base import TensorEnv
 from torchparam.explore.base import ExplorationModule, Transition
+from torchparam.hparams import run_hparams
 from torchparam.recorder import Recorder, save_npz
 
 
@@ -126,15 +128,36 @@ def build_experiment(cfg: DictConfig) -> Experiment:
 
 
 def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -> dict[str, Any]:
-    """Headline numbers: mean engagement (or reward) per schedule phase and overall, with sd over runs."""
-    key = "engagement" if "engagement" in arrays else "reward"
+    """Headline numbers: mean engagement (or reward) per schedule phase and overall, with sd over runs.
+
+    Episodic tasks (``episode_return`` recorded) report the mean return of the episodes that ended;
+    multi-context tasks (``context`` recorded) add the mean engagement per context.
+    """
+    key = "engagement" if "engagement" in arrays else "episode_return" if "episode_return" in arrays else "reward"
     values = arrays[key]
     out: dict[str, Any] = {"runs": int(values.shape[0]), "steps_done": steps_done, "metric": key}
     if steps_done == 0:
         return out
-    per_run = values.mean(axis=1)
-    out[f"mean_{key}"] = float(per_run.mean())
-    out[f"sd_{key}_over_runs"] = float(per_run.std())
+    with warnings.catch_warnings():  # runs without a finished episode stay NaN quietly
+        warnings.simplefilter("ignore", RuntimeWarning)
+        per_run = np.nanmean(values, axis=1) if key == "episode_return" else values.mean(axis=1)
+        out[f"mean_{key}"] = float(np.nanmean(per_run))
+        out[f"sd_{key}_over_runs"] = float(np.nanstd(per_run))
+        if key == "episode_return":
+            last = values[:, -max(steps_done // 10, 1):]
+            out["episodes"] = int(np.isfinite(values).sum())
+            out["mean_episode_return_last_tenth"] = float(np.nanmean(last))
+            lengths = arrays.get("episode_length")
+            if lengths is not None and (lengths > 0).any():
+                out["mean_episode_length"] = float(lengths[lengths > 0].mean())
+    if "context" in arrays:
+        contexts = arrays["context"]
+        out["contexts"] = [
+            {"context": int(c), "steps": int((contexts == c).sum()), f"mean_{key}": float(values[contexts == c].mean()),
+             f"sd_{key}_over_runs": float(np.std([values[r][contexts[r] == c].mean() for r in range(len(values))
+                                                  if (contexts[r] == c).any()]))}
+            for c in np.unique(contexts)
+        ]
     if "optimal_action" in arrays:
         switches = plots.switch_steps(arrays["optimal_action"], arrays["optimal_param"])
         bounds = [0, *switches, steps_done]
@@ -265,6 +288,9 @@ def write_artifacts(exp: Experiment, cfg: DictConfig, out_dir: Path, dashboard: 
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     try:
         dashboard.write(arrays, exp.t)
+        metric = summary.get("metric", "engagement")
+        if status == "ok" and f"mean_{metric}" in summary:  # finished runs only: interrupted ones log at their resume
+            dashboard.add_hparams(run_hparams(to_container(cfg)), {f"summary/mean_{metric}": summary[f"mean_{metric}"]})
         if cfg.figure and exp.t > 0:
             fig = plots.run_figure(arrays, title=f"{cfg.explorer._target_.rsplit('.', 1)[-1]}, {exp.env.runs} runs")
             dashboard.add_figure("figures/run", fig)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from torchparam.config import ConfigError, register_configs
@@ -37,8 +38,23 @@ def _full_error() -> bool:
     return os.environ.get("HYDRA_FULL_ERROR") == "1"
 
 
+def _multirun() -> bool:
+    return HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def _stop(code: int) -> None:
+    """Exit with ``code`` from a single run; in a multirun return None so the sweep's other jobs go on.
+
+    ``error.txt`` and summary.json's ``"status": "failed"`` tell the report what happened, and Optuna
+    records the trial as failed (a NaN would crash hydra-optuna-sweeper 1.3's study).
+    """
+    if _multirun():
+        return None
+    sys.exit(code)
+
+
 @hydra.main(version_base="1.3", config_path=config_path(), config_name="config")
-def main(cfg: DictConfig) -> float:
+def main(cfg: DictConfig) -> float | None:
     """Run the experiment; return its mean engagement (or reward), the value Optuna sweeps maximise."""
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
@@ -47,21 +63,27 @@ def main(cfg: DictConfig) -> float:
         if _full_error():
             raise
         print(f"torchparam: config error: {error}", file=sys.stderr)
-        sys.exit(2)
+        return _stop(2)
     except FloatingPointError as error:  # the finite guard or the Kalman filter: a numerical failure, artifacts kept
         if _full_error():
             raise
         print(f"torchparam: stopped: {error}; everything recorded up to then is in {out_dir}", file=sys.stderr)
-        sys.exit(3)
+        return _stop(3)
     except Interrupted as stop:
         print(f"torchparam: {stop}; everything up to step {stop.step} is saved in {stop.out_dir}", file=sys.stderr)
         print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)
         sys.exit(128 + int(stop.signum))
+    except Exception as error:  # anything else: error.txt is written; in a multirun the other jobs go on
+        if not _multirun() or _full_error():
+            raise
+        print(f"torchparam: job failed: {type(error).__name__}: {error} (traceback in {out_dir / 'error.txt'})",
+              file=sys.stderr)
+        return None
     key = summary.get("metric", "engagement")
     value = summary.get(f"mean_{key}", math.nan)
     print(f"torchparam: mean {key} {value:.3f} over {summary['runs']} runs")
     print(f"torchparam: outputs in {out_dir}")
-    return float(value)
+    return None if math.isnan(value) else float(value)
 
 
 if __name__ == "__main__":

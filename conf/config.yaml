@@ -18,6 +18,7 @@ figure: true     # figures/run.png and the TensorBoard figure
 checkpoint: true       # write checkpoint.pt at the end, on interrupt and on failure
 checkpoint_every: 0    # and every N steps (0: only then); TensorBoard is then flushed at checkpoints
 resume: null           # RUN_DIR: continue that run, in that directory, up to `steps`
+threads: 1             # torch CPU threads (0: torch's default); one is fastest for the step loop's small ops
 check_finite: true     # stop at the first NaN/inf in Q, theta, V, reward or explorer state
 sweep: {agent: {}, explorer: {}}   # e.g. +sweep.explorer.sigma=[5,10,19]: a grid on the run axis, `runs` runs per combination
 

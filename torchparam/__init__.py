@@ -2,7 +2,7 @@
 
 from torchparam.agent import ParamActorCritic
 from torchparam.envs import EngagementTask
-from torchparam.explore import ExplorationModule, FixedExplorer
+from torchparam.explore import EpsilonExplorer, ExplorationModule, FixedExplorer, KalmanExplorer, MetaExplorer
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 __version__ = "0.1.0"
@@ -17,5 +17,5 @@ def _register_gymnasium_envs() -> None:
 
 _register_gymnasium_envs()
 
-__all__ = ["EngagementTask", "ExplorationModule", "FixedExplorer", "ParamAction", "ParamActionSpace",
-           "ParamActorCritic", "__version__"]
+__all__ = ["EngagementTask", "EpsilonExplorer", "ExplorationModule", "FixedExplorer", "KalmanExplorer",
+           "MetaExplorer", "ParamAction", "ParamActionSpace", "ParamActorCritic", "__version__"]

@@ -9,10 +9,12 @@ from torch import Tensor, nn
 
 from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import actor_step, one_hot_coefficient, q_learning_error, td_error
-from torchparam.nets import Actor, Critic, QHead
+from torchparam.nets import NORMALIZE, Actor, Critic, QHead, RunNormalizer
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 ACTOR_RULES = ("delta", "cacla")
+THETA_BOUNDS = ("none", "tanh")
+ACTOR_ERRORS = ("td", "q")
 
 
 class Update(NamedTuple):
@@ -46,6 +48,21 @@ class ParamActorCritic(nn.Module):
         theta_init: initial actor parameters: a number, or ``"uniform"`` (drawn within the bounds).
         grad: ``"auto"`` (closed-form steps for linear nets) or ``"autograd"``.
         generator: source of initial weights.
+        init: initial weight scheme of every layer: ``"uniform"``, ``"normal"`` or ``"orthogonal"``
+            (see :data:`torchparam.nets.INITS`).
+        out_init_scale: initial weight scale of the output layers (0: the nets start at their offsets).
+        normalize: ``"none"`` or ``"running"``: the three nets read the observation standardised by
+            running per-run means and variances (:class:`~torchparam.nets.RunNormalizer`), updated at
+            the end of every :meth:`update` with the observation acted on.
+        theta_bound: ``"none"`` or ``"tanh"``: squash the actor's output into each action's bounds
+            (observation-dependent theta(s) that cannot leave the bounds; see :class:`~torchparam.nets.Actor`).
+        step: ``"plain"`` (``w += c dy/dw``) or ``"normalized"`` (each step scaled so that the output moves by
+            c to first order, see :class:`~torchparam.nets.RunNet`): stable learning rates for MLPs.
+        actor_error: the error that scales the actor's step: ``"td"``, the critic's
+            delta = r + gamma V(s') - V(s) (the paper); or ``"q"``, the Q-learning error
+            r + gamma max_b Q(s', b) - Q(s, a) of the executed action, whose baseline Q(s, a) is the
+            value of that action under the current parameter noise, so the step compares the
+            executed parameters with that action's own expectation (a multi-action refinement).
 
     >>> from torchparam.spaces import ParamActionSpace
     >>> agent = ParamActorCritic(2, 1, ParamActionSpace.uniform(6, 1, -100, 100), gamma=0.9,
@@ -54,12 +71,21 @@ class ParamActorCritic(nn.Module):
     torch.Size([2, 6, 1])
     """
 
-    def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, gamma: float = 0.9,
-                 alpha_q: float = 0.1, alpha_critic: float = 0.1, alpha_actor: float = 0.1,
+    def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, gamma: float = 0.7,
+                 alpha_q: float = 0.6, alpha_critic: float = 0.6, alpha_actor: float = 0.6,
                  actor_rule: str = "delta", hidden: Sequence[int] = (), activation: str = "tanh",
                  init_scale: float = 1.0, theta_init: float | str = 0.0, grad: str = "auto",
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, init: str = "uniform", out_init_scale: float = 0.0,
+                 normalize: str = "none", theta_bound: str = "none", actor_error: str = "td", step: str = "plain"):
         super().__init__()
+        if actor_error not in ACTOR_ERRORS:
+            raise ValueError(f"agent.actor_error must be one of {list(ACTOR_ERRORS)}, got {actor_error!r}")
+        if normalize not in NORMALIZE:
+            raise ValueError(f"agent.normalize must be one of {list(NORMALIZE)}, got {normalize!r}")
+        if theta_bound not in THETA_BOUNDS:
+            raise ValueError(f"agent.theta_bound must be one of {list(THETA_BOUNDS)}, got {theta_bound!r}")
+        if theta_bound == "tanh" and space.grid is not None:
+            raise ValueError("agent.theta_bound=tanh needs continuous parameters, got a grid space")
         for name, value in (("alpha_q", alpha_q), ("alpha_critic", alpha_critic), ("alpha_actor", alpha_actor)):
             if value < 0:
                 raise ValueError(f"agent.{name} must be >= 0, got {value}")
@@ -68,15 +94,19 @@ class ParamActorCritic(nn.Module):
         if actor_rule not in ACTOR_RULES:
             raise ValueError(f"agent.actor_rule must be one of {list(ACTOR_RULES)}, got {actor_rule!r}")
         k, p = space.num_actions, space.num_params
-        self.space, self.actor_rule = space, actor_rule
+        self.space, self.actor_rule, self.actor_error = space, actor_rule, actor_error
         # hyper-parameters are [R] buffers, so one process can run a different setting in every run
         for name, value in (("gamma", gamma), ("alpha_q", alpha_q), ("alpha_critic", alpha_critic),
                             ("alpha_actor", alpha_actor)):
             self.register_buffer(name, torch.full((runs,), float(value)))
-        net = dict(hidden=tuple(hidden), activation=activation, init_scale=init_scale, grad=grad, generator=generator)
+        net = dict(hidden=tuple(hidden), activation=activation, init_scale=init_scale, grad=grad, generator=generator,
+                   init=init, out_init_scale=out_init_scale, step=step)
         self.qhead = QHead(runs, obs_dim, k, **net)
         self.critic = Critic(runs, obs_dim, **net)
-        self.actor = Actor(runs, obs_dim, k, p, offset=self._theta_offset(runs, theta_init, generator), **net)
+        bounds = (space.low.cpu(), space.high.cpu()) if theta_bound == "tanh" else None
+        self.actor = Actor(runs, obs_dim, k, p, offset=self._theta_offset(runs, theta_init, generator), bounds=bounds,
+                           **net)
+        self.normalizer = RunNormalizer(runs, obs_dim) if normalize == "running" else None
 
     def _theta_offset(self, runs: int, theta_init: float | str, generator: torch.Generator | None) -> Tensor:
         low, high = self.space.low.cpu(), self.space.high.cpu()
@@ -89,8 +119,13 @@ class ParamActorCritic(nn.Module):
 
     def act(self, obs: Tensor, explorer: ExplorationModule, generator: torch.Generator | None) -> tuple[Decision, Tensor]:
         """Choose an action per run; returns the decision and the actor's ``theta`` [R, K, P] it used."""
-        theta = self.actor(obs)
-        return explorer.act(obs, self.qhead(obs), theta, self.space, generator), theta
+        x = self.features(obs)
+        theta = self.actor(x)
+        return explorer.act(obs, self.qhead(x), theta, self.space, generator), theta
+
+    def features(self, obs: Tensor) -> Tensor:
+        """What the networks read: the observation, standardised when ``normalize="running"``."""
+        return obs if self.normalizer is None else self.normalizer(obs)
 
     def update(self, obs: Tensor, action: ParamAction, reward: Tensor, next_obs: Tensor, terminated: Tensor,
                theta: Tensor | None = None) -> Update:
@@ -100,15 +135,19 @@ class ParamActorCritic(nn.Module):
             theta: the actor's output at ``obs`` if already computed (saves a forward pass).
         """
         rows = torch.arange(reward.shape[0], device=reward.device)
+        raw_obs, obs, next_obs = obs, self.features(obs), self.features(next_obs)
         q, next_q = self.qhead(obs), self.qhead(next_obs)
         q_err = q_learning_error(reward, q, next_q, action.action, terminated, self.gamma)
         value = self.critic(obs)
         delta = td_error(reward, value, self.critic(next_obs), terminated, self.gamma)
         theta = self.actor(obs) if theta is None else theta
-        step = actor_step(delta, action.param, theta[rows, action.action], self.alpha_actor, self.actor_rule)
+        error = delta if self.actor_error == "td" else q_err
+        step = actor_step(error, action.param, theta[rows, action.action], self.alpha_actor, self.actor_rule)
         actor_coeff = torch.zeros_like(theta)
         actor_coeff[rows, action.action] = step
         self.qhead.ascend(obs, one_hot_coefficient(action.action, self.alpha_q * q_err, q.shape[1]))
         self.critic.ascend(obs, self.alpha_critic * delta)
         self.actor.ascend(obs, actor_coeff)
+        if self.normalizer is not None:
+            self.normalizer.update(raw_obs)
         return Update(q_err, delta, q, value)

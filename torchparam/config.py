@@ -8,7 +8,7 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 
 @dataclass
@@ -38,20 +38,79 @@ class EngagementEnvConfig:
 
 
 @dataclass
+class GymEnvConfig:
+    """``env=gym``: any Gymnasium env with a parameterized action space (see :class:`torchparam.envs.gym_adapter.GymAdapter`)."""
+
+    _target_: str = "torchparam.envs.gym_adapter.GymAdapter"
+    id: str = "torchparam/Platform-v0"
+    make_kwargs: Dict[str, Any] = field(default_factory=dict)
+    max_episode_steps: Optional[int] = None
+    vectorization: str = "sync"
+    seed: Optional[int] = None
+    rescale: bool = False
+
+
+@dataclass
+class PlatformEnvConfig:
+    """``env=platform``: the batched Platform domain (see :func:`torchparam.envs.gym_adapter.platform`)."""
+
+    _target_: str = "torchparam.envs.gym_adapter.platform"
+    max_steps: int = 200
+    noise: bool = True
+    rescale: bool = True
+
+
+@dataclass
+class MultiContextEnvConfig:
+    """``env=multi_context``: S contexts with their own optimal tuples (see :class:`torchparam.envs.multi_context.MultiContextEngagement`)."""
+
+    _target_: str = "torchparam.envs.multi_context.MultiContextEngagement"
+    contexts: int = 3
+    observation: str = "onehot"
+    feature_dim: int = 8
+    feature_seed: int = 0
+    feature_noise: float = 0.0
+    context_mode: str = "cycle"
+    context_period: int = 50
+    context_prob: float = 0.02
+    switch_period: int = 1000
+    stagger: bool = True
+    alternate: Optional[List[Any]] = None
+    schedule_seed: int = 0
+    reward: str = "paper"
+    num_actions: int = 6
+    low: float = -100.0
+    high: float = 100.0
+    e0: float = 5.0
+    e_min: float = 0.0
+    e_max: float = 10.0
+    eta_up: float = 0.1
+    eta_down: float = 0.05
+    sigma_star: float = 10.0
+    lam: float = 0.7
+
+
+@dataclass
 class ActorCriticConfig:
     """``agent=actor_critic`` (see :class:`torchparam.agent.ParamActorCritic`)."""
 
     _target_: str = "torchparam.agent.ParamActorCritic"
-    gamma: float = 0.9
-    alpha_q: float = 0.1
-    alpha_critic: float = 0.1
-    alpha_actor: float = 0.1
+    gamma: float = 0.7
+    alpha_q: float = 0.6
+    alpha_critic: float = 0.6
+    alpha_actor: float = 0.6
     actor_rule: str = "delta"
     hidden: List[int] = field(default_factory=list)
     activation: str = "tanh"
     init_scale: float = 1.0
     theta_init: Any = 0.0
     grad: str = "auto"
+    init: str = "uniform"
+    out_init_scale: float = 0.0
+    normalize: str = "none"
+    theta_bound: str = "none"
+    actor_error: str = "td"
+    step: str = "plain"
 
 
 @dataclass
@@ -61,6 +120,85 @@ class FixedExplorerConfig:
     _target_: str = "torchparam.explore.fixed.FixedExplorer"
     beta: float = 4.0
     sigma: float = 20.0
+    clamp: Optional[float] = 700.0
+
+
+@dataclass
+class MetaExplorerConfig:
+    """``explorer=meta`` (see :class:`torchparam.explore.meta.MetaExplorer`)."""
+
+    _target_: str = "torchparam.explore.meta.MetaExplorer"
+    reading: str = "integrated"
+    tau1: float = 3.0
+    tau2: float = 10.0
+    mu: float = 0.2
+    b0: float = 5.0
+    slope: float = 1.0
+    g: float = 3.0
+    sigma_max: float = 20.0
+    sigma_zero: float = 19.8
+    long_average: str = "r_bar"
+    noise: float = 0.0
+    noise_hold: int = 100
+    clamp: Optional[float] = 700.0
+
+
+@dataclass
+class MetaStateExplorerConfig:
+    """``explorer=meta_state`` (see :class:`torchparam.explore.meta_state.MetaStateExplorer`)."""
+
+    _target_: str = "torchparam.explore.meta_state.MetaStateExplorer"
+    states: int = 16
+    state_id: str = "auto"
+    resolution: float = 1e-3
+    sigma_per_action: bool = True
+    reading: str = "direct"
+    tau1: float = 10.0
+    tau2: float = 50.0
+    mu: float = 0.2
+    b0: float = 5.0
+    slope: float = 1.0
+    g: float = 100.0
+    sigma_max: float = 20.0
+    sigma_zero: float = 1.0
+    long_average: str = "r_bar"
+    clamp: Optional[float] = 700.0
+
+
+@dataclass
+class KalmanExplorerConfig:
+    """``explorer=kalman`` (see :class:`torchparam.explore.kalman.KalmanExplorer`); gamma follows the agent's."""
+
+    _target_: str = "torchparam.explore.kalman.KalmanExplorer"
+    gamma: float = II("agent.gamma")
+    beta: float = 50.0
+    phi: float = 7.0
+    nu: float = 650.0
+    sigma_max: float = 20.0
+    sigma_zero: float = 1.0
+    eta: float = 0.005
+    var_obs: float = 0.07
+    kappa: float = 0.01
+    noise: str = "multiplicative"
+    weights: str = "code"
+    init_mean: float = 0.0
+    init_cov: float = 1.0
+    on_failure: str = "raise"
+    states: int = 1
+    clamp: Optional[float] = 700.0
+
+
+@dataclass
+class EpsilonExplorerConfig:
+    """``explorer=epsilon`` (see :class:`torchparam.explore.epsilon.EpsilonExplorer`)."""
+
+    _target_: str = "torchparam.explore.epsilon.EpsilonExplorer"
+    eps_start: float = 1.0
+    eps_end: float = 0.1
+    anneal_steps: int = 1000
+    mode: str = "greedy"
+    beta: float = 4.0
+    sigma: float = 0.0
     clamp: Optional[float] = 700.0
 
 
@@ -90,14 +228,22 @@ class RunConfig:
     checkpoint_every: int = 0
     resume: Optional[str] = None
     check_finite: bool = True
+    threads: int = 1
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 
 
 #: (group, name, schema): each YAML file in ``conf/GROUP/`` extends the schema ``NAME_schema``.
 SCHEMAS = [
     ("env", "engagement", EngagementEnvConfig),
+    ("env", "gym", GymEnvConfig),
+    ("env", "platform", PlatformEnvConfig),
+    ("env", "multi_context", MultiContextEnvConfig),
     ("agent", "actor_critic", ActorCriticConfig),
     ("explorer", "fixed", FixedExplorerConfig),
+    ("explorer", "meta", MetaExplorerConfig),
+    ("explorer", "meta_state", MetaStateExplorerConfig),
+    ("explorer", "kalman", KalmanExplorerConfig),
+    ("explorer", "epsilon", EpsilonExplorerConfig),
 ]
 
 
@@ -135,6 +281,8 @@ def check_run_config(cfg: DictConfig) -> None:
     Raises:
         ConfigError: naming the key, what was expected and what came.
     """
+    if cfg.threads < 0:
+        raise ConfigError(f"threads must be >= 0 (0: torch's default), got {cfg.threads}")
     for key in ("runs", "steps", "flush_every"):
         value = cfg[key]
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:

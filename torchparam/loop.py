@@ -110,6 +110,8 @@ class Interrupted(Exception):
 def build_experiment(cfg: DictConfig) -> Experiment:
     """Compose environment, agent and explorer from a config (``cfg.runs`` runs on ``cfg.device``)."""
     check_run_config(cfg)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))  # tiny ops: one thread beats a pool that must wake up
     device = torch.device(cfg.device)
     generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
     grid = {f"{group}.{key}": values for group, keys in to_container(cfg.sweep).items() for key, values in keys.items()}
@@ -134,10 +136,10 @@ def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -
     multi-context tasks (``context`` recorded) add the mean engagement per context.
     """
     key = "engagement" if "engagement" in arrays else "episode_return" if "episode_return" in arrays else "reward"
+    if steps_done == 0 or key not in arrays:  # failed before the first step was recorded
+        return {"runs": int(cfg.runs), "steps_done": steps_done, "metric": key}
     values = arrays[key]
     out: dict[str, Any] = {"runs": int(values.shape[0]), "steps_done": steps_done, "metric": key}
-    if steps_done == 0:
-        return out
     with warnings.catch_warnings():  # runs without a finished episode stay NaN quietly
         warnings.simplefilter("ignore", RuntimeWarning)
         per_run = np.nanmean(values, axis=1) if key == "episode_return" else values.mean(axis=1)

@@ -9,6 +9,29 @@ import torch
 from torch import Tensor, nn
 
 ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu}
+#: Initial weight schemes: ``uniform`` in +-scale/sqrt(in); ``normal`` N(0, (scale/sqrt(in))^2); ``orthogonal``
+#: (per run) rows/columns orthonormal, times ``scale``.
+INITS = ("uniform", "normal", "orthogonal")
+NORMALIZE = ("none", "running")
+#: ``plain``: w += c dy/dw; ``normalized``: the same direction, scaled so that the output moves by c
+#: to first order (normalised LMS), whatever the size of the gradient.
+STEPS = ("plain", "normalized")
+
+
+def _initial_weight(runs: int, fan_in: int, fan_out: int, scale: float, init: str,
+                    generator: torch.Generator | None) -> Tensor:
+    """``[R, in, out]`` initial weights of scheme ``init`` (one independent draw per run)."""
+    if init not in INITS:
+        raise ValueError(f"init must be one of {list(INITS)}, got {init!r}")
+    if init == "uniform" or scale == 0:
+        return (torch.rand(runs, fan_in, fan_out, generator=generator) * 2 - 1) * (scale / math.sqrt(fan_in))
+    if init == "normal":
+        return torch.randn(runs, fan_in, fan_out, generator=generator) * (scale / math.sqrt(fan_in))
+    a = torch.randn(runs, max(fan_in, fan_out), min(fan_in, fan_out), generator=generator)
+    q, r = torch.linalg.qr(a)
+    q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1)).unsqueeze(-2)  # a uniform (Haar) draw
+    q = q if fan_in >= fan_out else q.transpose(1, 2)
+    return q * scale
 
 
 class RunLinear(nn.Module):
@@ -20,13 +43,13 @@ class RunLinear(nn.Module):
         bias: learn a bias term (off for tabular heads: on a constant feature it would double the step).
         init_scale: weights start uniform in ``+-init_scale / sqrt(in_features)``; 0 gives zeros.
         generator: source of the initial weights.
+        init: the scheme of the initial weights (see :data:`INITS`).
     """
 
     def __init__(self, runs: int, in_features: int, out_features: int, *, bias: bool = True,
-                 init_scale: float = 0.0, generator: torch.Generator | None = None):
+                 init_scale: float = 0.0, generator: torch.Generator | None = None, init: str = "uniform"):
         super().__init__()
-        bound = init_scale / math.sqrt(in_features)
-        w = (torch.rand(runs, in_features, out_features, generator=generator) * 2 - 1) * bound
+        w = _initial_weight(runs, in_features, out_features, init_scale, init, generator)
         self.weight = nn.Parameter(w)
         self.bias = nn.Parameter(torch.zeros(runs, out_features)) if bias else None
 
@@ -58,6 +81,10 @@ class RunNet(nn.Module):
         offset: constant added to the output (for example the actor's initial parameters), ``[R, out]``.
         grad: ``"auto"`` uses the closed form for linear nets and autograd otherwise; ``"autograd"`` always autograd.
         generator: source of the initial weights.
+        init: scheme of the initial weights of every layer (see :data:`INITS`).
+        step: ``"plain"`` (``w += c dy/dw``) or ``"normalized"`` (``w += c dy/dw * |c|^2 / |c dy/dw|^2``, so
+            the output moves by c to first order: the learning rate is the fraction of the error corrected,
+            as in a table; see :data:`STEPS`).
 
     >>> net = RunNet(runs=4, in_features=1, out_features=6)
     >>> net(torch.ones(4, 1)).shape
@@ -67,8 +94,13 @@ class RunNet(nn.Module):
     def __init__(self, runs: int, in_features: int, out_features: int, *, hidden: Sequence[int] = (),
                  activation: str = "tanh", bias: bool | None = None, init_scale: float = 1.0,
                  out_init_scale: float = 0.0, offset: Tensor | None = None, grad: str = "auto",
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, init: str = "uniform", step: str = "plain"):
         super().__init__()
+        if step not in STEPS:
+            raise ValueError(f"step must be one of {list(STEPS)}, got {step!r}")
+        self.normalized = step == "normalized"
+        if init not in INITS:
+            raise ValueError(f"init must be one of {list(INITS)}, got {init!r}")
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
         if grad not in ("auto", "autograd"):
@@ -79,7 +111,7 @@ class RunNet(nn.Module):
         sizes = [in_features, *hidden, out_features]
         scales = [init_scale] * len(hidden) + [out_init_scale]
         self.layers = nn.ModuleList(
-            RunLinear(runs, a, b, bias=bias, init_scale=s, generator=generator)
+            RunLinear(runs, a, b, bias=bias, init_scale=s, generator=generator, init=init)
             for a, b, s in zip(sizes[:-1], sizes[1:], scales)
         )
         self.activation_name = activation
@@ -94,6 +126,10 @@ class RunNet(nn.Module):
                 x = self._act(x)
         return x + self.offset
 
+    def flat_output(self, x: Tensor) -> Tensor:
+        """The ``[R, out]`` output that :meth:`ascend` differentiates (subclasses may reshape ``forward``)."""
+        return RunNet.forward(self, x)
+
     @torch.no_grad()
     def ascend(self, x: Tensor, coeff: Tensor) -> None:
         """Move every run's weights by ``coeff[r] . dy[r]/dw[r]`` (one backward pass serves all runs).
@@ -102,14 +138,56 @@ class RunNet(nn.Module):
             x: ``[R, in]`` inputs at which the outputs ``y`` are evaluated.
             coeff: ``[R, out]`` step coefficients (for example ``alpha * delta`` on one output).
         """
-        if self.closed_form:
+        if self.closed_form and not self.normalized:
             self.layers[0].ascend_closed_form(x, coeff)
             return
         params = [p for p in self.parameters()]
         with torch.enable_grad():
-            y = RunNet.forward(self, x)  # the flat [R, out] output, whatever view a subclass gives
+            y = self.flat_output(x)  # the flat [R, out] output, whatever view a subclass gives
             grads = torch.autograd.grad(y, params, grad_outputs=coeff)
+        if self.normalized:  # per run: scale |c|^2 / |g|^2, so that dy = g . dw = c to first order
+            sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(1) for g in grads)
+            scale = coeff.pow(2).sum(1) / sq.clamp(min=1e-12)
+            grads = [g * scale.view(-1, *([1] * (g.ndim - 1))) for g in grads]
         torch._foreach_add_(params, grads)
+
+
+class RunNormalizer(nn.Module):
+    """Running per-run standardisation of inputs: ``(x - mean) / sqrt(var + eps)``, clipped to ``+-clip``.
+
+    The statistics (Welford's running mean and variance, per run and feature) live in buffers and
+    move only in :meth:`update`, so a forward pass never changes them.
+
+    Args:
+        runs: R.
+        features: input size.
+        clip: bound on the standardised values.
+        eps: added to the variance.
+
+    >>> norm = RunNormalizer(1, 2)
+    >>> norm.update(torch.tensor([[1.0, 10.0]])); norm.update(torch.tensor([[3.0, 30.0]]))
+    >>> [round(v, 4) for v in norm(torch.tensor([[3.0, 30.0]]))[0].tolist()]
+    [1.0, 1.0]
+    """
+
+    def __init__(self, runs: int, features: int, *, clip: float = 5.0, eps: float = 1e-5):
+        super().__init__()
+        self.register_buffer("count", torch.zeros(runs, 1))
+        self.register_buffer("mean", torch.zeros(runs, features))
+        self.register_buffer("m2", torch.zeros(runs, features))
+        self.clip, self.eps = clip, eps
+
+    @torch.no_grad()
+    def update(self, x: Tensor) -> None:
+        """Add a batch ``[R, features]`` (one observation per run) to the statistics."""
+        self.count.add_(1)
+        delta = x - self.mean
+        self.mean.add_(delta / self.count)
+        self.m2.add_(delta * (x - self.mean))
+
+    def forward(self, x: Tensor) -> Tensor:
+        var = torch.where(self.count > 1, self.m2 / self.count.clamp(min=1), torch.ones_like(self.m2))
+        return ((x - self.mean) / torch.sqrt(var + self.eps)).clamp(-self.clip, self.clip)
 
 
 class QHead(RunNet):
@@ -130,14 +208,34 @@ class Critic(RunNet):
 
 
 class Actor(RunNet):
-    """The current parameters ``theta`` of every discrete action, ``[R, K, P]``."""
+    """The current parameters ``theta`` of every discrete action, ``[R, K, P]``.
 
-    def __init__(self, runs: int, in_features: int, num_actions: int, num_params: int, **kwargs):
+    With ``bounds=(low, high)`` (each ``[K, P]``) the output is squashed into the bounds,
+    ``theta = c + h tanh((y - c) / h)`` with c the middle and h the half-width, so theta stays
+    within the action's bounds and equals the raw output y near the middle (``theta_bound="tanh"``
+    of the agent); the steps then follow the chain rule through the squash.
+    """
+
+    def __init__(self, runs: int, in_features: int, num_actions: int, num_params: int,
+                 bounds: tuple[Tensor, Tensor] | None = None, **kwargs):
         super().__init__(runs, in_features, num_actions * num_params, **kwargs)
         self.num_actions, self.num_params = num_actions, num_params
+        if bounds is not None:
+            low, high = (torch.as_tensor(b, dtype=torch.float32).reshape(-1) for b in bounds)
+            self.register_buffer("theta_mid", (low + high) / 2)
+            self.register_buffer("theta_half", (high - low) / 2)
+            self.closed_form = False
+        else:
+            self.theta_mid = self.theta_half = None
+
+    def flat_output(self, x: Tensor) -> Tensor:
+        y = RunNet.forward(self, x)
+        if self.theta_mid is None:
+            return y
+        return self.theta_mid + self.theta_half * torch.tanh((y - self.theta_mid) / self.theta_half)
 
     def forward(self, x: Tensor) -> Tensor:
-        return super().forward(x).view(-1, self.num_actions, self.num_params)
+        return self.flat_output(x).view(-1, self.num_actions, self.num_params)
 
     def ascend(self, x: Tensor, coeff: Tensor) -> None:
         super().ascend(x, coeff.reshape(coeff.shape[0], -1))

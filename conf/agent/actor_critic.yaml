@@ -3,10 +3,12 @@ defaults:
   - actor_critic_schema
   - _self_
 
-gamma: 0.9
-alpha_q: 0.1
-alpha_critic: 0.1
-alpha_actor: 0.1
+# Defaults from the search of examples/meta_search.py on the difficult task (paper reward): with
+# gamma 0.9 and rates 0.1 no explorer holds the engagement (fixed sigma 19: 2.0; meta: collapse).
+gamma: 0.7
+alpha_q: 0.6
+alpha_critic: 0.6
+alpha_actor: 0.6
 actor_rule: delta   # delta: every step, scaled by delta (the paper); cacla: only when delta > 0
 hidden: []          # [] = linear (tabular) nets; e.g. [64, 64] for an MLP
 theta_init: 0.0     # a number, or uniform (within the action bounds)

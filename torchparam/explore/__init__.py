@@ -1,6 +1,10 @@
 """Exploration controllers (``ExplorationModule``s) that decide how much to explore, and learn it."""
 
 from torchparam.explore.base import Decision, Exploration, ExplorationModule, Transition
+from torchparam.explore.epsilon import EpsilonExplorer
 from torchparam.explore.fixed import FixedExplorer
+from torchparam.explore.kalman import KalmanExplorer
+from torchparam.explore.meta import MetaExplorer
 
-__all__ = ["Decision", "Exploration", "ExplorationModule", "FixedExplorer", "Transition"]
+__all__ = ["Decision", "EpsilonExplorer", "Exploration", "ExplorationModule", "FixedExplorer", "KalmanExplorer",
+           "MetaExplorer", "Transition"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from torch import Tensor
 
 from torchparam.explore.base import Exploration, ExplorationModule, per_run
@@ -30,6 +32,8 @@ class FixedExplorer(ExplorationModule):
     def __init__(self, runs: int, num_actions: int, num_params: int, *, beta: float = 4.0, sigma: float = 20.0,
                  clamp: float | None = LOGIT_CLAMP):
         super().__init__()
+        if clamp is not None and math.isnan(clamp):
+            raise ValueError(f"explorer.clamp must be a number or null, got {clamp}")
         self.register_buffer("beta", per_run(beta, runs, "explorer.beta", positive=False))
         self.register_buffer("sigma", per_run(sigma, runs, "explorer.sigma"))
         self.num_actions, self.num_params, self.clamp = num_actions, num_params, clamp

@@ -1,0 +1,201 @@
+"""Meta-learning of beta and sigma from short- and long-term running averages of reward."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
+from torchparam.spaces import ParamActionSpace
+
+READINGS = ("integrated", "direct")
+LONG_AVERAGES = ("r_bar", "r")
+
+
+def _per_run(value: float, runs: int, name: str, check, expected: str) -> Tensor:
+    """A number as an ``[R]`` float buffer, checked (``name`` is the config key)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or not check(value):
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
+    return torch.full((runs,), float(value))
+
+
+def _check_clamp(clamp: float | None) -> float | None:
+    """The logit clamp: ``None`` or a number that is not NaN."""
+    if clamp is not None and (isinstance(clamp, bool) or not isinstance(clamp, (int, float)) or math.isnan(clamp)):
+        raise ValueError(f"explorer.clamp must be a number or null, got {clamp!r}")
+    return clamp
+
+
+def sigmoid_width(x: Tensor, sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
+    """``sigma_max / (1 + (sigma_max / sigma_zero - 1) * exp(x))``, computed without overflow.
+
+    It falls from ``sigma_max`` (x -> -inf) through ``sigma_zero`` (x = 0) to 0 (x -> +inf).
+
+    Args:
+        x: ``[R]`` or ``[R, K]`` argument (the meta-parameter times the gain).
+        sigma_max: ``[R]`` ceiling.
+        sigma_zero: ``[R]`` value at 0, in ``(0, sigma_max]``.
+    """
+    if x.ndim == 2:
+        sigma_max, sigma_zero = sigma_max[:, None], sigma_zero[:, None]
+    shift = torch.log(sigma_max / sigma_zero - 1.0)  # -inf when sigma_zero == sigma_max: G is constant
+    return sigma_max * torch.sigmoid(-(x + shift))
+
+
+class MetaExplorer(ExplorationModule):
+    """Active exploration by meta-learning the inverse temperature beta and the width sigma.
+
+    Khamassi & Tzafestas (2016), "Active exploration in parameterized reinforcement learning",
+    eqs. 5-6, after the noiseless meta-learning of Schweighofer & Doya (2003). Per run, after every
+    reward (``observe``; the authors' order: environment -> reward -> averages and m -> learning ->
+    next decision, which uses the new m)::
+
+        r_bar  += (r - r_bar) / tau1                     # short-term average (meta/r_short)
+        r_bbar += (u - r_bbar) / tau2                    # long-term average  (meta/r_long)
+                                                         #   u = r_bar (paper), or r (long_average="r")
+        m      += mu (r_bar - r_bbar)                    # reading="integrated" (the authors' code)
+        m       = mu (r_bar - r_bbar)                    # reading="direct" (the paper's eq. 6)
+        beta    = max(0, slope * m + b0)                 # F: affine, floored at 0
+        sigma   = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(g m))   # G, floored at 0.1
+
+    so G(0) = sigma_zero; the authors' code is sigma_max = 20, sigma_zero = 1, i.e.
+    ``20 / (1 + 19 exp(g m))``. All averages and m start at 0. A good run of rewards raises beta
+    and narrows sigma; a drop lowers beta and widens sigma.
+
+    The defaults (integrated reading, ``sigma_zero = 19.8``, ``g = 3``, ``tau1 = 3``, ``tau2 = 10``)
+    come from a search on the difficult task with the paper's reward (``examples/meta_search.py``):
+    that reward is never negative, so the integrator ``m = mu (tau2 - 1) r_bbar`` stays >= 0 and
+    G(0) must sit near the ceiling for exploration to re-open when the engagement collapses (with
+    the code's ``sigma_zero = 1``, sigma never exceeds 1). See ``conf/explorer/meta.yaml``.
+
+    Beyond the paper, ``noise > 0`` adds the Schweighofer-Doya perturbation: a Gaussian
+    ``n ~ N(0, noise^2)`` per run, drawn in :meth:`act` from the loop's generator and held for
+    ``noise_hold`` decisions; beta and sigma use ``m + n``, and the integrated reading learns
+    ``m += mu (r_bar - r_bbar) n`` (the perturbation that paid is kept). With the direct reading
+    the noise only perturbs ``m``.
+
+    Every number is an ``[R]`` buffer (so a sweep may give each run its own value; the reading
+    and the long-average input are the bool buffers ``integrated`` and ``filter_r``), and the state
+    (``r_short``, ``r_long``, ``m``, ``perturbation``, ``noise_age``, ``steps``) lives in buffers.
+
+    Args:
+        runs: R.
+        num_actions, num_params: K and P of the action space.
+        reading: ``"direct"`` or ``"integrated"`` (see above).
+        tau1, tau2: time constants (> 0, in steps) of the short and long averages.
+        mu: meta learning rate (>= 0).
+        b0: offset of F (beta at m = 0).
+        slope: slope of F (>= 0).
+        g: gain of G (>= 0).
+        sigma_max: ceiling of G (> 0).
+        sigma_zero: G(0), in ``(0, sigma_max]``.
+        long_average: ``"r_bar"`` (the long average filters r_bar) or ``"r"`` (it filters r, the
+            code's second variant).
+        noise: standard deviation of the Schweighofer-Doya perturbation (>= 0; 0 disables it).
+        noise_hold: decisions each perturbation is held (>= 1).
+        clamp: upper bound on ``beta * Q`` (the authors' code uses 700); ``None`` disables it.
+
+    Raises:
+        ValueError: If a value is out of range; the message names the config key.
+
+    >>> import torch
+    >>> from torchparam.explore.base import Transition
+    >>> from torchparam.spaces import ParamAction
+    >>> ex = MetaExplorer(runs=1, num_actions=2, num_params=1, reading="integrated", tau1=2, tau2=4,
+    ...                   mu=1.0, b0=2.0, g=1.0)
+    >>> one, a = torch.ones(1, 1), ParamAction(torch.tensor([0]), torch.zeros(1, 1))
+    >>> no = torch.tensor([False])
+    >>> ex.observe(Transition(one, a, torch.tensor([1.0]), one, no, no))
+    >>> ex.r_short.item(), ex.r_long.item(), ex.m.item()   # 1/2, (1/2)/4, 1/2 - 1/8
+    (0.5, 0.125, 0.375)
+    >>> round(ex(one, torch.zeros(1, 2)).beta.item(), 3)
+    2.375
+    """
+
+    def __init__(self, runs: int, num_actions: int, num_params: int, *, reading: str = "integrated",
+                 tau1: float = 3.0, tau2: float = 10.0, mu: float = 0.2, b0: float = 5.0,
+                 slope: float = 1.0, g: float = 3.0, sigma_max: float = 20.0, sigma_zero: float = 19.8,
+                 long_average: str = "r_bar", noise: float = 0.0, noise_hold: int = 100,
+                 clamp: float | None = LOGIT_CLAMP):
+        super().__init__()
+        if reading not in READINGS:
+            raise ValueError(f"explorer.reading must be one of {list(READINGS)}, got {reading!r}")
+        if long_average not in LONG_AVERAGES:
+            raise ValueError(f"explorer.long_average must be one of {list(LONG_AVERAGES)}, got {long_average!r}")
+        if not isinstance(noise_hold, int) or isinstance(noise_hold, bool) or noise_hold < 1:
+            raise ValueError(f"explorer.noise_hold must be an integer >= 1, got {noise_hold!r}")
+        if not math.isfinite(sigma_max) or not 0 < sigma_zero <= sigma_max:
+            raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
+        checks = {
+            "tau1": (tau1, lambda x: x > 0, "> 0"), "tau2": (tau2, lambda x: x > 0, "> 0"),
+            "mu": (mu, lambda x: x >= 0, ">= 0"), "b0": (b0, lambda x: True, "a finite number"),
+            "slope": (slope, lambda x: x >= 0, ">= 0"), "g": (g, lambda x: x >= 0, ">= 0"),
+            "sigma_max": (sigma_max, lambda x: x > 0, "> 0"), "sigma_zero": (sigma_zero, lambda x: x > 0, "> 0"),
+            "noise": (noise, lambda x: x >= 0, ">= 0"),
+        }
+        for name, (value, check, expected) in checks.items():
+            self.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+        self.register_buffer("noise_hold", torch.full((runs,), float(noise_hold)))
+        self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
+        self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
+        for name in ("r_short", "r_long", "m", "perturbation"):
+            self.register_buffer(name, torch.zeros(runs))
+        self.register_buffer("noise_age", torch.full((runs,), float(noise_hold)))  # draw at the first act
+        self.register_buffer("steps", torch.zeros((), dtype=torch.long))
+        self.num_actions, self.num_params, self.clamp = num_actions, num_params, _check_clamp(clamp)
+
+    @property
+    def noisy(self) -> bool:
+        """Whether any run has the Schweighofer-Doya perturbation on."""
+        return bool((self.noise > 0).any())
+
+    def meta_parameter(self) -> Tensor:
+        """The m that sets beta and sigma now, ``m + perturbation``, ``[R]``."""
+        return self.m + self.perturbation
+
+    def beta_now(self) -> Tensor:
+        """F(m) = max(0, slope * m + b0), ``[R]``."""
+        return (self.slope * self.meta_parameter() + self.b0).clamp(min=0.0)
+
+    def sigma_now(self) -> Tensor:
+        """G(m) = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(g m)), floored at 0.1, ``[R]``."""
+        return sigmoid_width(self.g * self.meta_parameter(), self.sigma_max, self.sigma_zero).clamp(min=SIGMA_FLOOR)
+
+    def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        beta = self.beta_now()
+        sigma = self.sigma_now().view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
+        return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
+            generator: torch.Generator | None) -> Decision:
+        """Renew the held perturbations that are due (only when ``noise > 0``), then sample."""
+        if self.noisy:
+            due = self.noise_age >= self.noise_hold
+            draw = torch.randn(self.m.shape, generator=generator, device=self.m.device, dtype=self.m.dtype)
+            self.perturbation.copy_(torch.where(due, self.noise * draw, self.perturbation))
+            self.noise_age.copy_(torch.where(due, torch.zeros_like(self.noise_age), self.noise_age) + 1)
+        return super().act(obs, q, theta, space, generator)
+
+    @torch.no_grad()
+    def observe(self, transition: Transition) -> None:
+        """Update the running averages and the meta-parameter m from the reward just received."""
+        r = transition.reward.to(self.r_short.dtype)
+        if r.shape != self.r_short.shape:
+            raise ValueError(f"explorer=meta: reward must have shape {list(self.r_short.shape)}, got {list(r.shape)}")
+        self.r_short.add_((r - self.r_short) / self.tau1)
+        self.r_long.add_((torch.where(self.filter_r, r, self.r_short) - self.r_long) / self.tau2)
+        change = self.mu * (self.r_short - self.r_long)
+        learned = change * torch.where(self.noise > 0, self.perturbation, torch.ones_like(change))
+        self.m.copy_(torch.where(self.integrated, self.m + learned, change))
+        self.steps.add_(1)
+
+    def stats(self) -> dict[str, Tensor]:
+        out = {"meta/r_short": self.r_short.clone(), "meta/r_long": self.r_long.clone(), "meta/m": self.m.clone()}
+        if self.noisy:
+            out["meta/noise"] = self.perturbation.clone()
+        return out

@@ -5,8 +5,8 @@ defaults:
   - env: engagement
   - agent: actor_critic
   - explorer: fixed
-  - optional experiment: null
   - _self_
+  - optional experiment: null   # last, so a recipe can set the top-level keys below too
 
 seed: 0          # one generator seeds every run
 runs: 10         # R: independent runs advancing in lockstep on the run axis

@@ -187,7 +187,7 @@ def test_every_sweep_job_logs_its_hparams_and_mean_engagement_for_one_dashboard(
     for i in range(2):
         values, metric_tags, scalars = sessions[f"{i}/tb"]
         summary = json.loads((joblib_sweep / str(i) / "summary.json").read_text())
-        assert values["seed"] == i and values["runs"] == 2 and values["explorer.sigma"] == 20.0
+        assert values["seed"] == i and values["runs"] == 2 and values["explorer.sigma"] == 19.0  # the default
         assert "summary/mean_engagement" in metric_tags
         (event,) = scalars(f"{i}/tb", "summary/mean_engagement")
         assert event.value == pytest.approx(summary["mean_engagement"], rel=1e-6)

@@ -119,7 +119,7 @@ class FixedExplorerConfig:
 
     _target_: str = "torchparam.explore.fixed.FixedExplorer"
     beta: float = 4.0
-    sigma: float = 20.0
+    sigma: float = 19.0
     clamp: Optional[float] = 700.0
 
 

@@ -4,4 +4,4 @@ defaults:
   - _self_
 
 beta: 4.0
-sigma: 20.0
+sigma: 19.0   # the Figure 2 baseline, "obtained through parameter optimization"; Figures 1A and 1B set 20 and 10

@@ -52,7 +52,8 @@ class EngagementTask(TensorEnv):
                  features: str = "bias", num_actions: int = 6, low: float = -100.0, high: float = 100.0,
                  e0: float = 5.0, e_min: float = 0.0, e_max: float = 10.0, eta_up: float = 0.1,
                  eta_down: float = 0.05, sigma_star: float = 10.0, lam: float = 0.7, switch_period: int = 1000,
-                 alternate: Sequence[Any] = (("a2", -50.0), ("a6", 50.0)), schedule: Sequence[Any] | None = None,
+                 alternate: Sequence[Any] = ({"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}),
+                 schedule: Sequence[Any] | None = None,
                  device: str | torch.device = "cpu"):
         if reward not in REWARDS:
             raise ValueError(f"env.reward must be one of {list(REWARDS)}, got {reward!r}")

@@ -29,7 +29,7 @@ class FixedExplorer(ExplorationModule):
     torch.Size([2, 3, 1])
     """
 
-    def __init__(self, runs: int, num_actions: int, num_params: int, *, beta: float = 4.0, sigma: float = 20.0,
+    def __init__(self, runs: int, num_actions: int, num_params: int, *, beta: float = 4.0, sigma: float = 19.0,
                  clamp: float | None = LOGIT_CLAMP):
         super().__init__()
         if clamp is not None and math.isnan(clamp):

@@ -20,6 +20,10 @@ checkpoint_every: 0    # and every N steps (0: only then); TensorBoard is then f
 resume: null           # RUN_DIR: continue that run, in that directory, up to `steps`
 threads: 1             # torch CPU threads (0: torch's default); one is fastest for the step loop's small ops
 check_finite: true     # stop at the first NaN/inf in Q, theta, V, reward or explorer state
+metrics:               # what metrics.npz keeps
+  keep: all            # all: every run, [R, T]; mean: per-step means (and quantiles) over runs, [1, T], for large R
+  quantiles: [0.1, 0.5, 0.9]   # keep=mean: the quantiles over runs kept per step (x_q10, x_q50, x_q90) ...
+  quantiles_of: [engagement, reward, episode_return]   # ... of these quantities (each costs a sort per step)
 sweep: {agent: {}, explorer: {}}   # e.g. +sweep.explorer.sigma=[5,10,19]: a grid on the run axis, `runs` runs per combination
 
 hydra:

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Sequence
 
 import torch
 from torch import Tensor, nn
 
 from torchparam.explore.base import Decision, ExplorationModule
-from torchparam.functional import actor_step, one_hot_coefficient, q_learning_error, td_error
-from torchparam.nets import NORMALIZE, Actor, Critic, QHead, RunNormalizer
+from torchparam.functional import actor_step, q_learning_error, run_index, td_error
+from torchparam.nets import NORMALIZE, STEPS, Actor, Critic, QHead, RunNormalizer
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 ACTOR_RULES = ("delta", "cacla")
@@ -78,6 +79,11 @@ class ParamActorCritic(nn.Module):
                  generator: torch.Generator | None = None, init: str = "uniform", out_init_scale: float = 0.0,
                  normalize: str = "none", theta_bound: str = "none", actor_error: str = "td", step: str = "plain"):
         super().__init__()
+        for name, value in (("init_scale", init_scale), ("out_init_scale", out_init_scale)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"agent.{name} must be a finite number >= 0, got {value!r}")
+        if step not in STEPS:
+            raise ValueError(f"agent.step must be one of {list(STEPS)}, got {step!r}")
         if actor_error not in ACTOR_ERRORS:
             raise ValueError(f"agent.actor_error must be one of {list(ACTOR_ERRORS)}, got {actor_error!r}")
         if normalize not in NORMALIZE:
@@ -128,26 +134,35 @@ class ParamActorCritic(nn.Module):
         return obs if self.normalizer is None else self.normalizer(obs)
 
     def update(self, obs: Tensor, action: ParamAction, reward: Tensor, next_obs: Tensor, terminated: Tensor,
-               theta: Tensor | None = None) -> Update:
+               theta: Tensor | None = None, center: Tensor | None = None) -> Update:
         """One online update of Q-head, critic and actor from a transition (no bootstrap where terminated).
+
+        When ``next_obs`` is ``obs`` itself (a single-state task hands back the same tensor), the
+        values at ``obs`` serve as the next values too.
 
         Args:
             theta: the actor's output at ``obs`` if already computed (saves a forward pass).
+            center: ``theta`` of the executed actions ``[R, P]`` if already taken (``Decision.center``).
         """
-        rows = torch.arange(reward.shape[0], device=reward.device)
-        raw_obs, obs, next_obs = obs, self.features(obs), self.features(next_obs)
-        q, next_q = self.qhead(obs), self.qhead(next_obs)
+        rows = run_index(reward.shape[0], reward.device)
+        same = next_obs is obs
+        raw_obs, obs = obs, self.features(obs)
+        next_obs = obs if same else self.features(next_obs)
+        q = self.qhead(obs)
+        next_q = q if same else self.qhead(next_obs)
         q_err = q_learning_error(reward, q, next_q, action.action, terminated, self.gamma)
         value = self.critic(obs)
-        delta = td_error(reward, value, self.critic(next_obs), terminated, self.gamma)
+        delta = td_error(reward, value, value if same else self.critic(next_obs), terminated, self.gamma)
         theta = self.actor(obs) if theta is None else theta
+        center = theta[rows, action.action] if center is None else center
         error = delta if self.actor_error == "td" else q_err
-        step = actor_step(error, action.param, theta[rows, action.action], self.alpha_actor, self.actor_rule)
-        actor_coeff = torch.zeros_like(theta)
-        actor_coeff[rows, action.action] = step
-        self.qhead.ascend(obs, one_hot_coefficient(action.action, self.alpha_q * q_err, q.shape[1]))
+        step = actor_step(error, action.param, center, self.alpha_actor, self.actor_rule)
+        chosen = action.action.unsqueeze(1)  # steps on the executed action's outputs only
+        params = chosen if theta.shape[2] == 1 else chosen * theta.shape[2] + torch.arange(theta.shape[2],
+                                                                                            device=chosen.device)
+        self.qhead.ascend_at(obs, chosen, (self.alpha_q * q_err).unsqueeze(1))
         self.critic.ascend(obs, self.alpha_critic * delta)
-        self.actor.ascend(obs, actor_coeff)
+        self.actor.ascend_at(obs, params, step)
         if self.normalizer is not None:
             self.normalizer.update(raw_obs)
         return Update(q_err, delta, q, value)

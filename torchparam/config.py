@@ -211,6 +211,15 @@ class SweepConfig:
 
 
 @dataclass
+class MetricsConfig:
+    """``metrics.*``: what the run keeps of its trajectories (see :class:`torchparam.recorder.Recorder`)."""
+
+    keep: str = "all"
+    quantiles: List[float] = field(default_factory=lambda: [0.1, 0.5, 0.9])
+    quantiles_of: List[str] = field(default_factory=lambda: ["engagement", "reward", "episode_return"])
+
+
+@dataclass
 class RunConfig:
     """The top level of ``python -m torchparam.run``."""
 
@@ -229,6 +238,7 @@ class RunConfig:
     resume: Optional[str] = None
     check_finite: bool = True
     threads: int = 1
+    metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig())
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 
 
@@ -287,6 +297,10 @@ def check_run_config(cfg: DictConfig) -> None:
         value = cfg[key]
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ConfigError(f"{key} must be a positive integer, got {value!r}")
+    if cfg.metrics.keep not in ("all", "mean"):
+        raise ConfigError(f"metrics.keep must be 'all' or 'mean', got {cfg.metrics.keep!r}")
+    if any(not 0.0 <= q <= 1.0 for q in cfg.metrics.quantiles):
+        raise ConfigError(f"metrics.quantiles must lie in [0, 1], got {list(cfg.metrics.quantiles)}")
     if cfg.checkpoint_every < 0:
         raise ConfigError(f"checkpoint_every must be >= 0 (0: only at the end), got {cfg.checkpoint_every}")
     device = str(cfg.device)

@@ -43,8 +43,8 @@ def q_learning_error(
         raise ValueError(f"q must be [R, K], got {list(q.shape)}")
     _check("next_q", next_q, tuple(q.shape))
     _check("action", action, (q.shape[0],))
-    q_sa = q.gather(1, action.unsqueeze(1)).squeeze(1)
-    return td_error(reward, q_sa, next_q.max(dim=1).values, terminated, gamma)
+    q_sa = q[run_index(q.shape[0], q.device), action]
+    return td_error(reward, q_sa, next_q.amax(dim=1), terminated, gamma)
 
 
 def boltzmann_logits(values: Tensor, beta: Tensor, clamp: float | None = LOGIT_CLAMP) -> Tensor:
@@ -65,11 +65,33 @@ def boltzmann_logits(values: Tensor, beta: Tensor, clamp: float | None = LOGIT_C
 def sample_categorical(logits: Tensor, generator: torch.Generator | None) -> tuple[Tensor, Tensor]:
     """Draw one action per run from ``softmax(logits)``.
 
+    The draw is ``argmax(probs / E)`` with ``E ~ Exp(1)`` per entry (the Gumbel-max trick), which is
+    exactly what ``torch.multinomial(probs, 1)`` computes, with the same draws from the generator, but
+    without its validity checks, which synchronise with the device three times per call. For many
+    runs the softmax runs over the leading axis of ``logits.T`` (several times faster for a few
+    actions; the probabilities may differ from the last-axis kernel's in the last bit).
+
     Returns:
         ``(action [R] long, probs [R, K])``.
     """
-    probs = torch.softmax(logits, dim=-1)
-    return torch.multinomial(probs, 1, generator=generator).squeeze(1), probs
+    if logits.shape[0] >= 128:
+        probs = torch.softmax(logits.t(), dim=0).t()
+    else:
+        probs = torch.softmax(logits, dim=-1)
+    noise = torch.empty(probs.shape, dtype=probs.dtype, device=probs.device).exponential_(generator=generator)
+    return torch.div(probs.detach(), noise, out=noise).argmax(-1), probs
+
+
+def run_index(runs: int, device: torch.device) -> Tensor:
+    """``arange(runs)`` on ``device``, cached: the row index of ``x[rows, action]`` (never write to it)."""
+    key = (runs, torch.device(device))
+    rows = _RUN_INDEX.get(key)
+    if rows is None:
+        rows = _RUN_INDEX[key] = torch.arange(runs, device=device)
+    return rows
+
+
+_RUN_INDEX: dict[tuple[int, torch.device], Tensor] = {}
 
 
 def actor_step(
@@ -105,4 +127,5 @@ def actor_step(
 def one_hot_coefficient(index: Tensor, value: Tensor, size: int) -> Tensor:
     """``[R, size]`` zeros with ``value[r]`` at ``index[r]``: a step on one output of a network."""
     out = torch.zeros(index.shape[0], size, dtype=value.dtype, device=value.device)
-    return out.scatter_(1, index.unsqueeze(1), value.unsqueeze(1))
+    out[run_index(index.shape[0], index.device), index] = value
+    return out

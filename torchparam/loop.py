@@ -23,7 +23,7 @@ from torchparam.dashboard import Dashboard
 from torchparam.envs.base import TensorEnv
 from torchparam.explore.base import ExplorationModule, Transition
 from torchparam.hparams import run_hparams
-from torchparam.recorder import Recorder, save_npz
+from torchparam.recorder import Recorder, per_run_means, run_count, save_npz
 
 
 class Experiment:
@@ -35,12 +35,19 @@ class Experiment:
         explorer: the exploration controller.
         steps: T, the number of steps to record.
         generator: the one source of randomness of all R runs.
+        recorder: where the trajectories go (default: a :class:`Recorder` keeping every run's values).
+
+    With ``check_finite`` (on by default) the run stops at the first NaN or infinite reward, Q-value,
+    value, theta or recorded explorer statistic, naming the quantity, the run and the step; the check
+    runs once per recorder chunk (every few steps, one host synchronisation), and the steps after the
+    faulty one are dropped. The explorer's other per-run float buffers are checked at the same time,
+    with the step of the check.
     """
 
     def __init__(self, env: TensorEnv, agent: ParamActorCritic, explorer: ExplorationModule, steps: int,
-                 generator: torch.Generator):
+                 generator: torch.Generator, recorder: Recorder | None = None):
         self.env, self.agent, self.explorer, self.generator = env, agent, explorer, generator
-        self.recorder = Recorder(env.runs, steps)
+        self.recorder = Recorder(env.runs, steps) if recorder is None else recorder
         self.steps = steps
         self.obs = env.reset(generator)
         self.t = 0
@@ -58,7 +65,8 @@ class Experiment:
         result = env.step(decision.action, self.generator)
         explorer.observe(Transition(obs, decision.action, result.reward, result.next_obs,
                                     result.terminated, result.truncated))
-        update = agent.update(obs, decision.action, result.reward, result.next_obs, result.terminated, theta=theta)
+        update = agent.update(obs, decision.action, result.reward, result.next_obs, result.terminated, theta=theta,
+                              center=decision.center)
         squeeze = (lambda x: x.squeeze(-1)) if env.space.num_params == 1 else (lambda x: x)  # noqa: E731
         self.recorder.record(self.t, {
             **result.info,
@@ -78,17 +86,28 @@ class Experiment:
         self.obs = result.obs
         self.t += 1
         if self.check_finite:
-            self._check_finite({"reward": result.reward, "q": update.q, "value": update.value, "theta": theta,
-                                **{f"explorer.{n}": b for n, b in explorer.named_buffers()
-                                   if b.is_floating_point() and b.ndim and b.shape[0] == env.runs}})
+            if not self.recorder.watch:
+                self.recorder.watch = ("reward", "q", "value", "theta",
+                                       *(tag.replace("/", "_") for tag in explorer.stats()))
+            if self.t % self.recorder.chunk == 0 or self.t == self.steps or self.recorder.non_finite:
+                self._check_finite()
 
-    def _check_finite(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Stop at the first non-finite value, naming the tensor, the run and the step (one host sync)."""
+    def _check_finite(self) -> None:
+        """Stop at the first non-finite value, naming the tensor, the run and the step (one host sync a chunk)."""
+        self.recorder.flush()
+        bad = self.recorder.non_finite
+        if bad is not None:
+            self.t = bad.step + 1  # keep the steps up to and including the faulty one
+            raise NonFiniteError(f"non-finite value in {bad.name} of run {bad.run} at step {bad.step}")
         runs = self.env.runs
-        ok = torch.stack([torch.isfinite(v.reshape(runs, -1)).all(1) for v in tensors.values()])
-        if not bool(ok.all()):
-            which, run = (~ok).nonzero()[0].tolist()
-            raise NonFiniteError(f"non-finite value in {list(tensors)[which]} of run {run} at step {self.t - 1}")
+        state = {f"explorer.{n}": b for n, b in self.explorer.named_buffers()
+                 if b.is_floating_point() and b.ndim and b.shape[0] == runs}
+        if state:
+            ok = torch.stack([torch.isfinite(v.reshape(runs, -1)).all(1) for v in state.values()])
+            if not bool(ok.all()):
+                which, run = (~ok).nonzero()[0].tolist()
+                raise NonFiniteError(f"non-finite value in {list(state)[which]} of run {run} at step {self.t - 1} "
+                                     f"(checked every {self.recorder.chunk} steps; its recorded values were finite)")
 
 
 class NonFiniteError(FloatingPointError):
@@ -123,7 +142,9 @@ def build_experiment(cfg: DictConfig) -> Experiment:
                      num_params=env.space.num_params).to(device)
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
-    exp = Experiment(env, agent, explorer, int(cfg.steps), generator)
+    recorder = Recorder(runs, int(cfg.steps), keep=cfg.metrics.keep, quantiles=list(cfg.metrics.quantiles),
+                        quantiles_of=list(cfg.metrics.quantiles_of))
+    exp = Experiment(env, agent, explorer, int(cfg.steps), generator, recorder=recorder)
     exp.check_finite = bool(cfg.check_finite)
     exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
     return exp
@@ -138,21 +159,25 @@ def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -
     key = "engagement" if "engagement" in arrays else "episode_return" if "episode_return" in arrays else "reward"
     if steps_done == 0 or key not in arrays:  # failed before the first step was recorded
         return {"runs": int(cfg.runs), "steps_done": steps_done, "metric": key}
-    values = arrays[key]
-    out: dict[str, Any] = {"runs": int(values.shape[0]), "steps_done": steps_done, "metric": key}
+    values = arrays[key]  # [R, T], or [1, T] (the mean over runs) with metrics.keep=mean
+    out: dict[str, Any] = {"runs": run_count(arrays, key), "steps_done": steps_done, "metric": key}
+    bounds = [0, steps_done]
+    if "optimal_action" in arrays:
+        bounds = [0, *plots.switch_steps(arrays["optimal_action"], arrays["optimal_param"]), steps_done]
     with warnings.catch_warnings():  # runs without a finished episode stay NaN quietly
         warnings.simplefilter("ignore", RuntimeWarning)
-        per_run = np.nanmean(values, axis=1) if key == "episode_return" else values.mean(axis=1)
+        means = per_run_means(arrays, key, bounds, nan=key == "episode_return")
+        per_run = means.per_run
         out[f"mean_{key}"] = float(np.nanmean(per_run))
         out[f"sd_{key}_over_runs"] = float(np.nanstd(per_run))
         if key == "episode_return":
             last = values[:, -max(steps_done // 10, 1):]
-            out["episodes"] = int(np.isfinite(values).sum())
+            out["episodes"] = means.finite
             out["mean_episode_return_last_tenth"] = float(np.nanmean(last))
             lengths = arrays.get("episode_length")
             if lengths is not None and (lengths > 0).any():
                 out["mean_episode_length"] = float(lengths[lengths > 0].mean())
-    if "context" in arrays:
+    if "context" in arrays and "segment_start" not in arrays:  # per-run contexts (not kept by metrics.keep=mean)
         contexts = arrays["context"]
         out["contexts"] = [
             {"context": int(c), "steps": int((contexts == c).sum()), f"mean_{key}": float(values[contexts == c].mean()),
@@ -161,13 +186,11 @@ def summarize(arrays: dict[str, np.ndarray], cfg: DictConfig, steps_done: int) -
             for c in np.unique(contexts)
         ]
     if "optimal_action" in arrays:
-        switches = plots.switch_steps(arrays["optimal_action"], arrays["optimal_param"])
-        bounds = [0, *switches, steps_done]
         out["phases"] = [
             {"start": a, "stop": b, "action": f"a{int(arrays['optimal_action'][a]) + 1}",
              "param": float(arrays["optimal_param"][a]),
-             f"mean_{key}": float(values[:, a:b].mean()), f"sd_{key}_over_runs": float(values[:, a:b].mean(1).std())}
-            for a, b in zip(bounds[:-1], bounds[1:])
+             f"mean_{key}": mean, f"sd_{key}_over_runs": float(phase.std())}
+            for a, b, phase, mean in zip(bounds[:-1], bounds[1:], means.per_phase, means.phase_mean)
         ]
     sweep_keys = [k for k in arrays if k.startswith("sweep_")]
     if sweep_keys:

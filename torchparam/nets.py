@@ -54,14 +54,37 @@ class RunLinear(nn.Module):
         self.bias = nn.Parameter(torch.zeros(runs, out_features)) if bias else None
 
     def forward(self, x: Tensor) -> Tensor:
-        y = torch.bmm(x.unsqueeze(1), self.weight).squeeze(1)
+        if self.weight.shape[1] == 1:  # one input feature: a product (the same numbers as bmm, far faster for large R)
+            y = x * self.weight[:, 0]
+        else:
+            y = torch.bmm(x.unsqueeze(1), self.weight).squeeze(1)
         return y + self.bias if self.bias is not None else y
 
     def ascend_closed_form(self, x: Tensor, coeff: Tensor) -> None:
-        """``w += d(sum_r coeff_r . y_r)/dw`` in closed form (the layer is linear in its weights)."""
-        self.weight.baddbmm_(x.unsqueeze(2), coeff.unsqueeze(1))
+        """``w += d(sum_r coeff_r . y_r)/dw`` in closed form (the layer is linear in its weights).
+
+        The outer product ``x coeff^T`` is added elementwise: the same numbers as ``baddbmm_``, which
+        is slow for the tiny matrices of many runs.
+        """
+        if self.weight.shape[1] == 1:
+            self.weight[:, 0].add_(x * coeff)
+        else:
+            self.weight.add_(x.unsqueeze(2) * coeff.unsqueeze(1))
         if self.bias is not None:
             self.bias.add_(coeff)
+
+    def ascend_closed_form_at(self, x: Tensor, index: Tensor, value: Tensor) -> None:
+        """:meth:`ascend_closed_form` for a coefficient that is ``value`` at ``index`` (both ``[R, M]``), 0 elsewhere.
+
+        Only the weights of those outputs move, by the same numbers; the others are not touched.
+        """
+        if self.weight.shape[1] == 1:
+            self.weight[:, 0].scatter_add_(1, index, x * value)
+        else:
+            runs, features = x.shape
+            self.weight.scatter_add_(2, index.unsqueeze(1).expand(runs, features, -1), x.unsqueeze(2) * value.unsqueeze(1))
+        if self.bias is not None:
+            self.bias.scatter_add_(1, index, value)
 
 
 class RunNet(nn.Module):
@@ -150,6 +173,19 @@ class RunNet(nn.Module):
             scale = coeff.pow(2).sum(1) / sq.clamp(min=1e-12)
             grads = [g * scale.view(-1, *([1] * (g.ndim - 1))) for g in grads]
         torch._foreach_add_(params, grads)
+
+    @torch.no_grad()
+    def ascend_at(self, x: Tensor, index: Tensor, value: Tensor) -> None:
+        """:meth:`ascend` with a coefficient that is ``value`` at the outputs ``index`` (both ``[R, M]``), 0 elsewhere.
+
+        A step on a few outputs per run (the executed action's): linear nets move only those outputs'
+        weights, without building the dense coefficient.
+        """
+        if self.closed_form and not self.normalized:
+            self.layers[0].ascend_closed_form_at(x, index, value)
+            return
+        coeff = torch.zeros(value.shape[0], self.offset.shape[1], dtype=value.dtype, device=value.device)
+        self.ascend(x, coeff.scatter_(1, index, value))
 
 
 class RunNormalizer(nn.Module):

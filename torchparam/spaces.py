@@ -7,6 +7,8 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import Tensor
 
+from torchparam.functional import sample_categorical
+
 
 class ParamAction(NamedTuple):
     """One parameterized action per run.
@@ -52,6 +54,9 @@ class ParamActionSpace:
                 raise ValueError(f"ParamActionSpace: grid needs at least 2 points, got {grid.numel()}")
             grid = grid.sort().values
         self.low, self.high, self.grid = low, high, grid
+        #: ``(low, high)`` as numbers when every action shares them (clipping is then one clamp), else None
+        self.shared_bounds = ((float(low.flatten()[0]), float(high.flatten()[0]))
+                              if bool((low == low.flatten()[0]).all() & (high == high.flatten()[0]).all()) else None)
 
     @classmethod
     def uniform(cls, num_actions: int, num_params: int, low: float, high: float, grid_points: int | None = None):
@@ -81,8 +86,11 @@ class ParamActionSpace:
 
     def clip(self, action: Tensor, param: Tensor) -> Tensor:
         """Clip parameters into the chosen actions' bounds (snapped to the grid when there is one)."""
-        low, high = self.bounds_of(action)
-        param = torch.maximum(torch.minimum(param, high), low)
+        if self.shared_bounds is not None:
+            param = param.clamp(*self.shared_bounds)  # the same numbers as the general case, in one op
+        else:
+            low, high = self.bounds_of(action)
+            param = torch.maximum(torch.minimum(param, high), low)
         if self.grid is not None:
             grid = self.grid.to(param.device)
             param = grid[(param.unsqueeze(-1) - grid).abs().argmin(-1)]
@@ -112,7 +120,7 @@ class ParamActionSpace:
         logits = -((grid - mean.unsqueeze(-1)) ** 2) / (2.0 * sigma.unsqueeze(-1) ** 2)
         outside = (grid < low.unsqueeze(-1)) | (grid > high.unsqueeze(-1))
         logits = logits.masked_fill(outside, float("-inf"))
-        idx = torch.multinomial(torch.softmax(logits.flatten(0, -2), -1), 1, generator=generator)
+        idx, _ = sample_categorical(logits.flatten(0, -2), generator)
         return grid[idx.view(mean.shape)]
 
     def uniform_sample(self, action: Tensor, generator: torch.Generator | None) -> Tensor:
@@ -122,14 +130,23 @@ class ParamActionSpace:
         return self.clip(action, low + u * (high - low))
 
     def check(self, action: Tensor, param: Tensor, runs: int) -> None:
-        """Raise ``ValueError`` naming what was expected when an action batch has the wrong form."""
+        """Raise ``ValueError`` naming what was expected when an action batch has the wrong form.
+
+        On a GPU the range of the action indices is checked by a device-side assertion instead, so that
+        checking never waits for the device.
+        """
         if not isinstance(action, Tensor) or action.shape != (runs,) or action.dtype not in (torch.int64, torch.int32):
             got = f"{tuple(action.shape)} {action.dtype}" if isinstance(action, Tensor) else type(action).__name__
             raise ValueError(f"action must be a [{runs}] integer tensor, got {got}")
         if not isinstance(param, Tensor) or param.shape != (runs, self.num_params) or not param.is_floating_point():
             got = f"{tuple(param.shape)} {param.dtype}" if isinstance(param, Tensor) else type(param).__name__
             raise ValueError(f"param must be a [{runs}, {self.num_params}] float tensor, got {got}")
-        if bool(((action < 0) | (action >= self.num_actions)).any()):
+        if action.device.type != "cpu":  # no host synchronisation: a device-side assertion instead of ValueError
+            torch._assert_async(((action >= 0) & (action < self.num_actions)).all(),
+                                f"action must lie in [0, {self.num_actions - 1}]")
+            return
+        low, high = torch.aminmax(action)
+        if low.item() < 0 or high.item() >= self.num_actions:
             raise ValueError(f"action must lie in [0, {self.num_actions - 1}], got values {action.unique().tolist()}")
 
 

@@ -52,8 +52,7 @@ class EngagementTask(TensorEnv):
                  features: str = "bias", num_actions: int = 6, low: float = -100.0, high: float = 100.0,
                  e0: float = 5.0, e_min: float = 0.0, e_max: float = 10.0, eta_up: float = 0.1,
                  eta_down: float = 0.05, sigma_star: float = 10.0, lam: float = 0.7, switch_period: int = 1000,
-                 alternate: Sequence[Any] = ({"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}),
-                 schedule: Sequence[Any] | None = None,
+                 alternate: Sequence[Any] = ({"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}), schedule: Sequence[Any] | None = None,
                  device: str | torch.device = "cpu"):
         if reward not in REWARDS:
             raise ValueError(f"env.reward must be one of {list(REWARDS)}, got {reward!r}")
@@ -90,6 +89,7 @@ class EngagementTask(TensorEnv):
         self.obs_dim = self.feature.shape[1]
         self.engagement = torch.full((runs,), e0, device=self.device)
         self.t = 0
+        self._never = torch.zeros(runs, dtype=torch.bool, device=self.device)  # terminated = truncated: never
 
     def reset(self, generator: torch.Generator | None = None) -> Tensor:
         self.engagement = torch.full((self.runs,), self.e0, device=self.device)
@@ -102,7 +102,8 @@ class EngagementTask(TensorEnv):
 
     def reengagement(self, param: Tensor, mu_star: float) -> Tensor:
         """H(x) = 2 (exp(-(x - mu*)^2 / (2 sigma*^2)) - 0.5), in [-1, 1]."""
-        return 2.0 * (torch.exp(-((param - mu_star) ** 2) / (2.0 * self.sigma_star**2)) - 0.5)
+        d = param - mu_star
+        return torch.exp(d.mul_(d).div_(-2.0 * self.sigma_star**2)).sub_(0.5).mul_(2.0)
 
     def step(self, action: ParamAction, generator: torch.Generator | None = None) -> StepResult:
         self.space.check(action.action, action.param, self.runs)
@@ -111,11 +112,10 @@ class EngagementTask(TensorEnv):
         clipped = (x != action.param[:, 0]).to(x.dtype)  # out of bounds (or off the grid): counted, then clipped
         e = self.engagement
         h = self.reengagement(x, mu_star)
-        up = e + self.eta_up * (self.e_max - e) * h
-        down = e - self.eta_down * (self.e_min - e) * h
-        hit = torch.where(h >= 0, up, down)
-        miss = e + self.eta_down * (self.e_min - e)
-        e_next = torch.where(action.action == a_star, hit, miss)
+        gain_up = (self.e_max - e).mul_(self.eta_up)  # E' = E + gain_up H where H >= 0
+        gain_down = (e - self.e_min).mul_(self.eta_down)  # E' = E + gain_down H where H < 0, E - gain_down on a miss
+        hit = torch.where(h >= 0, gain_up, gain_down).mul_(h).add_(e)
+        e_next = torch.where(action.action == a_star, hit, e - gain_down)
         if self.reward_kind == "paper":
             reward = (1.0 - self.lam) * e_next + self.lam * (e_next - e)
         else:
@@ -123,8 +123,8 @@ class EngagementTask(TensorEnv):
             reward = 0.3 * (e_next - mid) / mid + 0.7 * 2.0 * (e_next - e)
         self.engagement = e_next
         self.t += 1
-        no = torch.zeros(self.runs, dtype=torch.bool, device=self.device)
-        return StepResult(self.feature, reward, no, no, self.feature, {"engagement": e_next, "clipped": clipped})
+        return StepResult(self.feature, reward, self._never, self._never, self.feature,
+                          {"engagement": e_next, "clipped": clipped})
 
     def state_dict(self) -> dict[str, Tensor]:
         return {"engagement": self.engagement.clone(), "t": torch.tensor(self.t)}

@@ -5,6 +5,7 @@ from torchparam.explore.epsilon import EpsilonExplorer
 from torchparam.explore.fixed import FixedExplorer
 from torchparam.explore.kalman import KalmanExplorer
 from torchparam.explore.meta import MetaExplorer
+from torchparam.explore.meta_state import MetaStateExplorer
 
 __all__ = ["Decision", "EpsilonExplorer", "Exploration", "ExplorationModule", "FixedExplorer", "KalmanExplorer",
-           "MetaExplorer", "Transition"]
+           "MetaExplorer", "MetaStateExplorer", "Transition"]

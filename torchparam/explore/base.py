@@ -7,7 +7,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from torchparam.functional import sample_categorical
+from torchparam.functional import run_index, sample_categorical
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 #: The authors' code never lets a Gaussian width fall below this.
@@ -35,6 +35,7 @@ class Decision(NamedTuple):
     probs: Tensor  # [R, K] probabilities of the discrete choice
     sigma: Tensor  # [R, P] width used for the executed action's parameters
     beta: Tensor  # [R]
+    center: Tensor | None = None  # [R, P] the actor's theta of the executed action (the centre of the draw)
 
 
 class Transition(NamedTuple):
@@ -64,7 +65,11 @@ class ExplorationModule(nn.Module):
         """Learn from the transition that just happened (default: nothing to learn)."""
 
     def stats(self) -> dict[str, Tensor]:
-        """Per-run ``[R]`` (or ``[R, K]``) tensors describing the explorer's state, for logs."""
+        """Per-run ``[R]`` (or ``[R, K]``) tensors describing the explorer's state, for logs.
+
+        The loop records them a few steps later than it asks for them, so return tensors that later
+        steps do not write to in place (a clone of a buffer that :meth:`observe` updates in place).
+        """
         return {}
 
     def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
@@ -80,10 +85,31 @@ class ExplorationModule(nn.Module):
         """
         exp = self(obs, q)
         action, probs = sample_categorical(exp.logits, generator)
-        rows = torch.arange(action.shape[0], device=action.device)
-        sigma = exp.sigma[rows, action].clamp(min=SIGMA_FLOOR)
-        param = space.gaussian(action, theta[rows, action], sigma, generator)
-        return Decision(ParamAction(action, param), probs, sigma, exp.beta)
+        rows = run_index(action.shape[0], action.device)
+        # one width for every action (an expanded [R, 1, P]) needs no indexing
+        sigma = exp.sigma[:, 0] if exp.sigma.stride(1) == 0 else exp.sigma[rows, action]
+        sigma = sigma.clamp(min=SIGMA_FLOOR)
+        center = theta[rows, action]
+        param = space.gaussian(action, center, sigma, generator)
+        return Decision(ParamAction(action, param), probs, sigma, exp.beta, center)
+
+
+def derived(module: nn.Module, key: str, compute, *tensors: Tensor):
+    """``compute(*tensors)``, kept on ``module`` until one of ``tensors`` is replaced or written in place.
+
+    For values the step uses every time but that only change with hyper-parameter buffers (a sweep
+    writes them, ``load_state_dict`` copies into them, ``.to()`` replaces them): for example whether
+    any run has noise on, or a constant shift. Saves the ops, and the host synchronisation of a
+    Python bool, on every step.
+    """
+    memo = module.__dict__.setdefault("_derived", {})
+    stamp = [(t, t._version) for t in tensors]
+    hit = memo.get(key)
+    if hit is not None and all(a is t and v == t._version for (a, v), t in zip(hit[0], tensors)):
+        return hit[1]
+    value = compute(*tensors)
+    memo[key] = (stamp, value)
+    return value
 
 
 def per_run(value: float, runs: int, name: str, positive: bool = True) -> Tensor:

@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule
 from torchparam.explore.meta import _check_clamp, _per_run
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 MODES = ("greedy", "softmax")
@@ -110,8 +110,7 @@ class EpsilonExplorer(ExplorationModule):
         else:
             exploit = torch.multinomial(pi, 1, generator=generator).squeeze(1)
         action = torch.where(explore, uniform, exploit)
-        rows = torch.arange(runs, device=dev)
-        centre = theta[rows, action]
+        centre = theta[run_index(runs, dev), action]
         random_param = space.uniform_sample(action, generator)
         sigma = self.sigma.to(centre.dtype)[:, None].expand_as(centre)
         gaussian = space.gaussian(action, centre, sigma.clamp(min=SIGMA_FLOOR), generator)
@@ -124,7 +123,7 @@ class EpsilonExplorer(ExplorationModule):
         probs = e / k + (1.0 - e) * pi
         self.epsilon.copy_(eps)
         self.steps.add_(1)
-        return Decision(ParamAction(action, param), probs, width, self._beta())
+        return Decision(ParamAction(action, param), probs, width, self._beta(), centre)
 
     def stats(self) -> dict[str, Tensor]:
         return {"explore/epsilon": self.epsilon.clone()}

@@ -6,8 +6,8 @@ import torch
 from torch import Tensor
 
 from torchparam.config import ConfigError
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition
-from torchparam.explore.meta import _check_clamp, _per_run, sigmoid_width
+from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, derived
+from torchparam.explore.meta import _check_clamp, _per_run, sigmoid_width, width_shift
 from torchparam.filters.ktd import KalmanTD
 from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
 from torchparam.spaces import ParamActionSpace
@@ -120,13 +120,19 @@ class KalmanExplorer(ExplorationModule):
         return state[:, None] * self.num_actions + self.actions
 
     def values(self, state: Tensor) -> tuple[Tensor, Tensor]:
-        """The filter's mean and variance of every action in ``state`` [R], each ``[R, K]``."""
+        """The filter's mean and variance of every action in ``state`` [R], each ``[R, K]``.
+
+        With ``states=1`` these are views of the filter's state, which its next update overwrites.
+        """
+        if self.states == 1:
+            return self.filter.mean, self.filter.cov.diagonal(dim1=-2, dim2=-1)
         idx = self._entries(state)
         return self.filter.mean.gather(1, idx), self.filter.cov.diagonal(dim1=-2, dim2=-1).gather(1, idx)
 
     def widths(self, variance: Tensor) -> Tensor:
         """sigma_a = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(-nu P_aa)), floored, ``[R, K]``."""
-        return sigmoid_width(-self.nu[:, None] * variance, self.sigma_max, self.sigma_zero).clamp(min=SIGMA_FLOOR)
+        shift = derived(self, "shift", width_shift, self.sigma_max, self.sigma_zero)
+        return sigmoid_width(-self.nu[:, None] * variance, self.sigma_max, self.sigma_zero, shift).clamp(min=SIGMA_FLOOR)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         mean, var = self.values(self.state_of(obs))
@@ -137,9 +143,21 @@ class KalmanExplorer(ExplorationModule):
     @torch.no_grad()
     def predict(self) -> None:
         """Add the filter's evolution noise, once per decision (a second call before observe does nothing)."""
-        if not bool(self.predicted):
+        known = self._was_predicted()
+        if known is None:  # after a load or a move: decide on the device
+            self.filter.predict(where=~self.predicted)
+        elif not known:
             self.filter.predict()
-            self.predicted.fill_(True)
+        self._set_predicted(True)
+
+    def _set_predicted(self, value: bool) -> None:
+        self.predicted.fill_(value)
+        self.__dict__["_predicted_known"] = (self.predicted, self.predicted._version, value)
+
+    def _was_predicted(self) -> bool | None:
+        """The ``predicted`` buffer as this process last wrote it, or None if it was loaded or moved since."""
+        buf, version, value = self.__dict__.get("_predicted_known", (None, None, None))
+        return value if buf is self.predicted and version == self.predicted._version else None
 
     @torch.no_grad()
     def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
@@ -152,16 +170,22 @@ class KalmanExplorer(ExplorationModule):
     @torch.no_grad()
     def observe(self, transition: Transition) -> None:
         """Correct the filter with the executed action and its reward."""
-        if self.states == 1 and not torch.equal(transition.obs, transition.next_obs):
+        if self.states == 1 and transition.obs is not transition.next_obs \
+                and not torch.equal(transition.obs, transition.next_obs):
             raise ConfigError("explorer.states=1 needs a constant observation (a single state), but obs and "
                               "next_obs differ; for one-hot observations set explorer.states to their length")
-        state, next_state = self.state_of(transition.obs), self.state_of(transition.next_obs)
         self.predict()
-        index = state * self.num_actions + transition.action.action.long()
-        self.filter.update(index, transition.reward.to(self.filter.mean.dtype), next_index=self._entries(next_state),
-                           terminated=transition.terminated.bool())
-        self.predicted.fill_(False)
-        self.state.copy_(next_state)  # for stats: the values of the state reached
+        reward, terminated = transition.reward.to(self.filter.mean.dtype), transition.terminated.bool()
+        if self.states == 1:  # the entries are the actions; the next state's values are all of them
+            self.state_of(transition.obs)
+            self.filter.update(transition.action.action.long(), reward, next_index="all", terminated=terminated,
+                               check=False)
+        else:
+            state, next_state = self.state_of(transition.obs), self.state_of(transition.next_obs)
+            index = state * self.num_actions + transition.action.action.long()
+            self.filter.update(index, reward, next_index=self._entries(next_state), terminated=terminated, check=False)
+            self.state.copy_(next_state)  # for stats: the values of the state reached
+        self._set_predicted(False)
 
     def stats(self) -> dict[str, Tensor]:
         mean, var = self.values(self.state)

@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor
 
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition
+from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, derived
 from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
 from torchparam.spaces import ParamActionSpace
 
@@ -30,7 +30,7 @@ def _check_clamp(clamp: float | None) -> float | None:
     return clamp
 
 
-def sigmoid_width(x: Tensor, sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
+def sigmoid_width(x: Tensor, sigma_max: Tensor, sigma_zero: Tensor, shift: Tensor | None = None) -> Tensor:
     """``sigma_max / (1 + (sigma_max / sigma_zero - 1) * exp(x))``, computed without overflow.
 
     It falls from ``sigma_max`` (x -> -inf) through ``sigma_zero`` (x = 0) to 0 (x -> +inf).
@@ -39,11 +39,18 @@ def sigmoid_width(x: Tensor, sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
         x: ``[R]`` or ``[R, K]`` argument (the meta-parameter times the gain).
         sigma_max: ``[R]`` ceiling.
         sigma_zero: ``[R]`` value at 0, in ``(0, sigma_max]``.
+        shift: ``width_shift(sigma_max, sigma_zero)`` if already computed.
     """
+    if shift is None:
+        shift = width_shift(sigma_max, sigma_zero)
     if x.ndim == 2:
-        sigma_max, sigma_zero = sigma_max[:, None], sigma_zero[:, None]
-    shift = torch.log(sigma_max / sigma_zero - 1.0)  # -inf when sigma_zero == sigma_max: G is constant
+        sigma_max, shift = sigma_max[:, None], shift[:, None]
     return sigma_max * torch.sigmoid(-(x + shift))
+
+
+def width_shift(sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
+    """``log(sigma_max / sigma_zero - 1)``, the shift of :func:`sigmoid_width` (-inf when G is constant)."""
+    return torch.log(sigma_max / sigma_zero - 1.0)
 
 
 class MetaExplorer(ExplorationModule):
@@ -151,7 +158,7 @@ class MetaExplorer(ExplorationModule):
     @property
     def noisy(self) -> bool:
         """Whether any run has the Schweighofer-Doya perturbation on."""
-        return bool((self.noise > 0).any())
+        return derived(self, "noisy", lambda noise: bool((noise > 0).any()), self.noise)
 
     def meta_parameter(self) -> Tensor:
         """The m that sets beta and sigma now, ``m + perturbation``, ``[R]``."""
@@ -161,13 +168,16 @@ class MetaExplorer(ExplorationModule):
         """F(m) = max(0, slope * m + b0), ``[R]``."""
         return (self.slope * self.meta_parameter() + self.b0).clamp(min=0.0)
 
-    def sigma_now(self) -> Tensor:
+    def sigma_now(self, m: Tensor | None = None) -> Tensor:
         """G(m) = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(g m)), floored at 0.1, ``[R]``."""
-        return sigmoid_width(self.g * self.meta_parameter(), self.sigma_max, self.sigma_zero).clamp(min=SIGMA_FLOOR)
+        m = self.meta_parameter() if m is None else m
+        shift = derived(self, "shift", width_shift, self.sigma_max, self.sigma_zero)
+        return sigmoid_width(self.g * m, self.sigma_max, self.sigma_zero, shift).clamp(min=SIGMA_FLOOR)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
-        beta = self.beta_now()
-        sigma = self.sigma_now().view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
+        m = self.meta_parameter()
+        beta = (self.slope * m + self.b0).clamp(min=0.0)
+        sigma = self.sigma_now(m).view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
         return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
 
     @torch.no_grad()
@@ -177,8 +187,8 @@ class MetaExplorer(ExplorationModule):
         if self.noisy:
             due = self.noise_age >= self.noise_hold
             draw = torch.randn(self.m.shape, generator=generator, device=self.m.device, dtype=self.m.dtype)
-            self.perturbation.copy_(torch.where(due, self.noise * draw, self.perturbation))
-            self.noise_age.copy_(torch.where(due, torch.zeros_like(self.noise_age), self.noise_age) + 1)
+            self.perturbation = torch.where(due, self.noise * draw, self.perturbation)
+            self.noise_age = torch.where(due, torch.zeros_like(self.noise_age), self.noise_age) + 1
         return super().act(obs, q, theta, space, generator)
 
     @torch.no_grad()
@@ -187,15 +197,21 @@ class MetaExplorer(ExplorationModule):
         r = transition.reward.to(self.r_short.dtype)
         if r.shape != self.r_short.shape:
             raise ValueError(f"explorer=meta: reward must have shape {list(self.r_short.shape)}, got {list(r.shape)}")
-        self.r_short.add_((r - self.r_short) / self.tau1)
-        self.r_long.add_((torch.where(self.filter_r, r, self.r_short) - self.r_long) / self.tau2)
+        # new tensors, not in-place updates: stats() hands them to the recorder without copies
+        self.r_short = self.r_short + (r - self.r_short) / self.tau1
+        filtered = self.r_short if derived(self, "never_r", lambda f: not bool(f.any()), self.filter_r) \
+            else torch.where(self.filter_r, r, self.r_short)
+        self.r_long = self.r_long + (filtered - self.r_long) / self.tau2
         change = self.mu * (self.r_short - self.r_long)
-        learned = change * torch.where(self.noise > 0, self.perturbation, torch.ones_like(change))
-        self.m.copy_(torch.where(self.integrated, self.m + learned, change))
+        learned = change * torch.where(self.noise > 0, self.perturbation, torch.ones_like(change)) if self.noisy \
+            else change
+        integrated = self.m + learned
+        self.m = integrated if derived(self, "all_integrated", lambda i: bool(i.all()), self.integrated) \
+            else torch.where(self.integrated, integrated, change)
         self.steps.add_(1)
 
     def stats(self) -> dict[str, Tensor]:
-        out = {"meta/r_short": self.r_short.clone(), "meta/r_long": self.r_long.clone(), "meta/m": self.m.clone()}
+        out = {"meta/r_short": self.r_short, "meta/r_long": self.r_long, "meta/m": self.m}
         if self.noisy:
-            out["meta/noise"] = self.perturbation.clone()
+            out["meta/noise"] = self.perturbation
         return out

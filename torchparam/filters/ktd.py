@@ -99,6 +99,7 @@ class KalmanTD(nn.Module):
                                                 device=device))
         self.register_buffer("cov", (self.init_cov * eye).expand(runs, size, size).clone())
         self.register_buffer("steps", torch.zeros((), dtype=torch.long, device=device))
+        self.register_buffer("point_weights", self.sigma_weights(), persistent=False)  # they never change
 
     def sigma_weights(self) -> Tensor:
         """Weights of the 2N + 1 sigma points, [2N + 1], in the order X0, X(+j), X(-j)."""
@@ -108,12 +109,17 @@ class KalmanTD(nn.Module):
         w[0] = k / (n + k)
         return w
 
-    def predict(self) -> None:
-        """Add the evolution noise: P <- P + eta P (multiplicative) or P <- P + eta I (additive)."""
+    def predict(self, where: Tensor | None = None) -> None:
+        """Add the evolution noise: P <- P + eta P (multiplicative) or P <- P + eta I (additive).
+
+        Args:
+            where: a 0-dim bool tensor: add the noise only if it is true, decided on the device
+                (no host synchronisation).
+        """
         if self.noise == "multiplicative":
-            self.cov.mul_(1.0 + self.eta)
+            self.cov.mul_(1.0 + self.eta if where is None else torch.where(where, 1.0 + self.eta, 1.0))
         else:
-            self.cov.diagonal(dim1=-2, dim2=-1).add_(self.eta)
+            self.cov.diagonal(dim1=-2, dim2=-1).add_(self.eta if where is None else torch.where(where, self.eta, 0.0))
 
     def variances(self) -> Tensor:
         """Return the diagonal of the covariance, [R, N]."""
@@ -128,52 +134,48 @@ class KalmanTD(nn.Module):
         self.cov.copy_(torch.where(mask[:, None, None], self.init_cov * eye, self.cov))
 
     @torch.no_grad()
-    def update(self, index: Tensor, reward: Tensor, next_index: Tensor | None = None,
-               terminated: Tensor | None = None) -> Tensor:
+    def update(self, index: Tensor, reward: Tensor, next_index: Tensor | str | None = None,
+               terminated: Tensor | None = None, check: bool = True) -> Tensor:
         """Condition every run on one observed reward.
 
         Args:
             index: [R] integer, the observed entry of theta in each run, in [0, N).
             reward: [R] floating, the observed rewards.
             next_index: [R, M] integer or None, the entries the max is taken over (the next
-                state's values). None: no bootstrap, the observation is theta(index).
+                state's values); ``"all"``: the max over all N values (a single-state task).
+                None: no bootstrap, the observation is theta(index).
             terminated: [R] bool or None; where True, no bootstrap for that run.
+            check: validate the inputs (shapes, dtypes, devices, index ranges, finite rewards),
+                which synchronises with the device; callers that build valid inputs pass False.
 
         Returns:
             The innovation ``reward - r_hat``, [R].
 
         Raises:
-            ValueError: If an input has the wrong shape, dtype, device or range, or a reward
-                is not finite.
+            ValueError: If ``check`` and an input has the wrong shape, dtype, device or range, or a
+                reward is not finite.
             FloatingPointError: If a covariance is not positive definite and
                 ``on_failure="raise"`` (or repair failed); the message names runs and ``steps``.
         """
-        R, N, dev, dt = self.runs, self.size, self.mean.device, self.mean.dtype
-        _check_tensor("index", index, (R,), dev, kind="int", high=N)
-        _check_tensor("reward", reward, (R,), dev, kind="float")
-        if not bool(torch.isfinite(reward).all()):
-            raise ValueError(f"KalmanTD.update: reward must be finite, got {reward.tolist()}")
-        if next_index is not None:
-            if next_index.dim() != 2 or next_index.shape[1] < 1:
-                raise ValueError(f"KalmanTD.update: next_index must have shape [R={R}, M>=1], "
-                                 f"got {tuple(next_index.shape)}")
-            _check_tensor("next_index", next_index, (R, next_index.shape[1]), dev, kind="int",
-                          high=N)
-        if terminated is not None:
-            _check_tensor("terminated", terminated, (R,), dev, kind="bool")
+        R, N, dt = self.runs, self.size, self.mean.dtype
+        if check:
+            self._check_update(index, reward, next_index, terminated)
         L = self._cholesky() * math.sqrt(N + self.kappa)  # chol((n + kappa) P)
         LT = L.transpose(-1, -2)  # row j = column j of L
-        D = torch.cat([torch.zeros_like(self.mean)[:, None], LT, -LT], dim=1)  # [R, 2N+1, N]
+        D = torch.cat([self.mean.new_zeros(R, 1, N), LT, -LT], dim=1)  # [R, 2N+1, N]
         X = self.mean[:, None, :] + D
         S = X.shape[1]
-        r_sig = X.gather(2, index.long()[:, None, None].expand(R, S, 1)).squeeze(2)  # [R, 2N+1]
+        r_sig = X.gather(2, index.long().view(R, 1, 1).expand(R, S, 1)).squeeze(2)  # [R, 2N+1]
         if next_index is not None:
-            nxt = next_index.long()[:, None, :].expand(R, S, next_index.shape[1])
-            boot = self.gamma * X.gather(2, nxt).amax(dim=2)
+            if isinstance(next_index, str):
+                boot = self.gamma * X.amax(dim=2)
+            else:
+                nxt = next_index.long()[:, None, :].expand(R, S, next_index.shape[1])
+                boot = self.gamma * X.gather(2, nxt).amax(dim=2)
             if terminated is not None:
                 boot = torch.where(terminated[:, None], torch.zeros_like(boot), boot)
             r_sig = r_sig - boot
-        w = self.sigma_weights()
+        w = self.point_weights
         r_hat = r_sig @ w  # [R]
         dr = r_sig - r_hat[:, None]
         p_r = (dr * dr) @ w + self.var_obs  # [R]
@@ -182,16 +184,38 @@ class KalmanTD(nn.Module):
         innovation = reward.to(dt) - r_hat
         self.mean.add_(gain * innovation[:, None])
         self.cov.sub_(p_r[:, None, None] * gain[:, :, None] * gain[:, None, :])
-        self.cov.copy_(0.5 * (self.cov + self.cov.transpose(-1, -2)))
+        self.cov = (self.cov + self.cov.transpose(-1, -2)).mul_(0.5)
         self.steps.add_(1)
         return innovation
 
+    def _check_update(self, index: Tensor, reward: Tensor, next_index: Tensor | str | None,
+                      terminated: Tensor | None) -> None:
+        R, N, dev = self.runs, self.size, self.mean.device
+        _check_tensor("index", index, (R,), dev, kind="int", high=N)
+        _check_tensor("reward", reward, (R,), dev, kind="float")
+        if not bool(torch.isfinite(reward).all()):
+            raise ValueError(f"KalmanTD.update: reward must be finite, got {reward.tolist()}")
+        if isinstance(next_index, str):
+            if next_index != "all":
+                raise ValueError(f"KalmanTD.update: next_index must be a tensor, 'all' or None, got {next_index!r}")
+        elif next_index is not None:
+            if next_index.dim() != 2 or next_index.shape[1] < 1:
+                raise ValueError(f"KalmanTD.update: next_index must have shape [R={R}, M>=1], "
+                                 f"got {tuple(next_index.shape)}")
+            _check_tensor("next_index", next_index, (R, next_index.shape[1]), dev, kind="int",
+                          high=N)
+        if terminated is not None:
+            _check_tensor("terminated", terminated, (R,), dev, kind="bool")
+
     def _cholesky(self) -> Tensor:
-        """Lower Cholesky factor of P, [R, N, N], raising or repairing failing runs."""
+        """Lower Cholesky factor of P, [R, N, N], raising or repairing failing runs.
+
+        Whether any factorisation failed is read on the host: the filter's one synchronisation per update.
+        """
         L, info = torch.linalg.cholesky_ex(self.cov)
-        bad = info != 0
-        if not bool(bad.any()):
+        if not bool(info.any()):
             return L
+        bad = info != 0
         runs = bad.nonzero().flatten().tolist()
         steps = int(self.steps)
         where = f"at steps={steps} (cholesky failed in update {steps + 1})"

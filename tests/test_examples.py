@@ -1,0 +1,71 @@
+"""The examples run: a custom Gymnasium environment and a custom ExplorationModule under the library."""
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import torch
+from gymnasium.utils.env_checker import check_env
+
+from torchparam.explore.base import Transition
+from torchparam.spaces import ParamAction, ParamActionSpace
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", ROOT / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run(*args):
+    res = subprocess.run([sys.executable, *args], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return res.stdout
+
+
+def test_custom_env_passes_gymnasium_check_env():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # check_env warns about float32 bounds precision; only errors matter
+        check_env(load("custom_env").Dart(), skip_render_check=True)
+
+
+def test_custom_env_runs_under_the_librarys_agent():
+    out = run("examples/custom_env.py", "--runs", "4", "--steps", "400")
+    first, last = map(float, re.search(r"first fifth ([-\d.]+), last fifth ([-\d.]+)", out).groups())
+    assert 0.5 < first <= 1.0 and 0.5 < last <= 1.0  # throws land near the target from the start (the example
+    # learns to about 0.89 in 3000 steps: python examples/custom_env.py)
+
+
+def test_custom_env_runs_from_the_command_line_by_module_id(tmp_path):
+    out = run("-m", "torchparam.run", "env=gym", "env.id=examples.custom_env:Dart-v0", "env.rescale=true", "runs=2",
+              "steps=60", f"hydra.run.dir={tmp_path}", "progress=false", "figure=false")
+    assert "mean episode_return" in out
+
+
+def test_custom_explorer_counts_actions_and_shrinks_widths():
+    module = load("custom_explorer")
+    ex = module.CountBonus(2, 3, 1)
+    space = ParamActionSpace.uniform(3, 1, -100.0, 100.0)
+    for _ in range(50):
+        obs = torch.ones(2, 1)
+        d = ex.act(obs, torch.zeros(2, 3), torch.zeros(2, 3, 1), space, torch.Generator().manual_seed(0))
+        no = torch.zeros(2, dtype=torch.bool)
+        ex.observe(Transition(obs, d.action, torch.zeros(2), obs, no, no))
+    assert ex.counts.sum().item() == 100
+    sigma = ex(torch.ones(2, 1), torch.zeros(2, 3)).sigma[..., 0]
+    most = ex.counts.argmax(1)
+    assert bool((sigma[torch.arange(2), most] < 25.0).all())
+    assert "counts" in ex.state_dict()
+
+
+def test_custom_explorer_example_runs():
+    out = run("examples/custom_explorer.py", "--steps", "200")
+    assert re.search(r"mean engagement [\d.]+ over 10 runs", out)

@@ -1,0 +1,138 @@
+"""State-specific meta-learning: per-state beta, per-state-action sigma, and how observations pick a memory."""
+
+import pytest
+import torch
+
+from torchparam.config import ConfigError
+from torchparam.explore.base import Transition
+from torchparam.explore.meta import MetaExplorer
+from torchparam.explore.meta_state import MetaStateExplorer, observation_hash
+from torchparam.spaces import ParamAction
+
+NO = torch.tensor([False, False])
+
+
+def transition(obs, action, reward):
+    return Transition(obs, ParamAction(torch.as_tensor(action), torch.zeros(len(action), 1)), torch.as_tensor(reward),
+                      obs, NO[: len(action)], NO[: len(action)])
+
+
+@pytest.mark.parametrize("reading, long_average", [("direct", "r_bar"), ("integrated", "r_bar"), ("integrated", "r")])
+def test_one_state_with_per_state_sigma_equals_the_meta_explorer(reading, long_average):
+    kw = dict(reading=reading, long_average=long_average, tau1=3.0, tau2=7.0, mu=0.5, b0=2.0, slope=1.5, g=2.0,
+              sigma_max=20.0, sigma_zero=1.0)
+    meta = MetaExplorer(2, 3, 1, **kw)
+    state = MetaStateExplorer(2, 3, 1, states=1, sigma_per_action=False, **kw)
+    g = torch.Generator().manual_seed(0)
+    obs = torch.ones(2, 1)
+    for _ in range(50):
+        q = torch.randn(2, 3, generator=g)
+        a, b = meta(obs, q), state(obs, q)
+        assert torch.allclose(a.logits, b.logits) and torch.allclose(a.sigma, b.sigma) and torch.equal(a.beta, b.beta)
+        t = transition(obs, torch.randint(3, (2,), generator=g), torch.rand(2, generator=g) * 3)
+        meta.observe(t), state.observe(t)
+    assert torch.allclose(meta.m, state.m[:, 0])
+
+
+def test_only_the_visited_state_and_action_learn():
+    ex = MetaStateExplorer(2, 3, 1, states=4, reading="integrated", mu=1.0)
+    obs = torch.eye(4)[[1, 3]]
+    ex.observe(transition(obs, [2, 0], [1.0, 2.0]))
+    changed = ex.m != 0
+    assert changed.tolist() == [[False, True, False, False], [False, False, False, True]]
+    changed_sa = ex.m_sa != 0
+    assert changed_sa.sum().item() == 2 and bool(changed_sa[0, 1, 2]) and bool(changed_sa[1, 3, 0])
+
+
+def test_a_reward_drop_widens_sigma_only_for_that_state_and_action():
+    ex = MetaStateExplorer(1, 2, 1, states=2, reading="direct", tau1=2.0, tau2=20.0, mu=1.0, g=5.0)
+    s0, s1 = torch.eye(2)[[0]], torch.eye(2)[[1]]
+    for _ in range(30):  # both states do well with both actions
+        for s in (s0, s1):
+            for a in (0, 1):
+                ex.observe(transition(s, [a], [1.0]))
+    before = {(s, a): ex.sigma_of(torch.tensor([s]))[0, a].item() for s in (0, 1) for a in (0, 1)}
+    for _ in range(5):  # then action 1 fails in state 0
+        ex.observe(transition(s0, [1], [0.0]))
+    after = {(s, a): ex.sigma_of(torch.tensor([s]))[0, a].item() for s in (0, 1) for a in (0, 1)}
+    assert after[(0, 1)] > 5 * before[(0, 1)]
+    assert after[(0, 0)] == before[(0, 0)] and after[(1, 1)] == before[(1, 1)]
+    assert ex(s0, torch.zeros(1, 2)).beta.item() < ex(s1, torch.zeros(1, 2)).beta.item()  # beta(s0) fell alone
+
+
+def test_onehot_observations_index_their_memory_and_must_fit():
+    ex = MetaStateExplorer(3, 2, 1, states=4, state_id="onehot")
+    assert ex.state_of(torch.eye(4)[[2, 0, 3]]).tolist() == [2, 0, 3]
+    assert ex.state_of(torch.eye(3)[[2, 0, 1]]).tolist() == [2, 0, 1]  # shorter one-hot vectors are fine
+    with pytest.raises(ConfigError, match="one-hot observations of length <= explorer.states = 4, got shape"):
+        ex.state_of(torch.eye(5)[[0, 1, 2]])
+    with pytest.raises(ConfigError, match="not one-hot"):
+        ex.state_of(torch.rand(3, 4))
+
+
+def test_hash_gives_equal_cells_equal_memories_deterministically():
+    x = torch.tensor([[0.1234, -2.0, 5.0], [0.1234004, -2.0, 5.0], [0.125, -2.0, 5.0]])
+    h = observation_hash(x, 1e-3)
+    assert h[0] == h[1] and h[0] != h[2]
+    assert torch.equal(h, observation_hash(x.clone(), 1e-3))
+    assert observation_hash(x[:, [1, 0, 2]], 1e-3)[0] != h[0]  # the order of features matters
+    ex = MetaStateExplorer(3, 2, 1, states=7, state_id="hash")
+    assert torch.equal(ex.state_of(x), torch.remainder(h, 7))
+
+
+def test_table_learns_one_memory_per_context_in_order_of_first_visit():
+    features = torch.randn(6, 5, generator=torch.Generator().manual_seed(0))
+    ex = MetaStateExplorer(2, 2, 1, states=5, state_id="table")
+    order = [[3, 3], [1, 0], [3, 2], [4, 0], [0, 1], [2, 4]]  # context per step, per run
+    ids = [ex.state_of(features[c], learn=True).tolist() for c in order]
+    assert [i[0] for i in ids] == [0, 1, 0, 2, 3, 4]       # run 0: contexts 3, 1, 4, 0, 2 in first-visit order
+    assert [i[1] for i in ids] == [0, 1, 2, 1, 3, 4]       # run 1: its own table
+    assert bool(ex.used.all())
+    sixth = ex.state_of(features[[5, 5]], learn=True)      # the table is full: hash mod states
+    assert torch.equal(sixth, torch.remainder(observation_hash(features[[5, 5]], 1e-3), 5))
+    assert ex.state_of(features[[3, 1]]).tolist() == [0, 3]  # lookups do not change the table
+
+
+def test_auto_reads_onehot_rows_and_learns_ids_for_features():
+    ex = MetaStateExplorer(2, 2, 1, states=8)
+    assert ex.state_of(torch.eye(8)[[5, 6]]).tolist() == [5, 6]
+    f = torch.tensor([[0.3, 0.7], [0.3, 0.7]])
+    assert ex.state_of(f, learn=True).tolist() == [0, 0]
+
+
+def test_act_enters_new_cells_and_observe_updates_the_memory_act_used():
+    ex = MetaStateExplorer(2, 3, 1, states=4, state_id="table", reading="integrated", mu=1.0)
+    from torchparam.spaces import ParamActionSpace
+
+    space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    obs = torch.tensor([[0.5, 0.5], [0.9, 0.1]])
+    d = ex.act(obs, torch.zeros(2, 3), torch.zeros(2, 3, 1), space, torch.Generator().manual_seed(0))
+    assert ex.used[:, 0].all() and not ex.used[:, 1:].any()
+    ex.observe(Transition(obs, d.action, torch.ones(2), obs, NO, NO))
+    assert (ex.m[:, 0] != 0).all() and (ex.m[:, 1:] == 0).all() and ex.stats()["meta/state"].tolist() == [0.0, 0.0]
+
+
+def test_state_dict_round_trip_keeps_memories_and_table():
+    ex = MetaStateExplorer(2, 2, 1, states=3, state_id="table", reading="integrated")
+    g = torch.Generator().manual_seed(1)
+    for _ in range(20):
+        obs = torch.randint(3, (2, 1), generator=g).float()
+        ex.observe(transition(obs, torch.randint(2, (2,), generator=g), torch.rand(2, generator=g)))
+    other = MetaStateExplorer(2, 2, 1, states=3, state_id="table", reading="integrated")
+    other.load_state_dict(ex.state_dict())
+    obs = torch.tensor([[2.0], [0.0]])
+    assert torch.equal(other(obs, torch.ones(2, 2)).sigma, ex(obs, torch.ones(2, 2)).sigma)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"states": 0}, "explorer.states must be a positive integer, got 0"),
+    ({"state_id": "pca"}, "explorer.state_id must be one of"),
+    ({"resolution": 0.0}, "explorer.resolution must be a finite number > 0, got 0.0"),
+    ({"reading": "both"}, "explorer.reading must be one of"),
+    ({"tau1": -1.0}, "explorer.tau1 must be > 0, got -1.0"),
+    ({"sigma_zero": 30.0}, "explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], got 30.0"),
+])
+def test_bad_values_raise_naming_the_key(kwargs, message):
+    with pytest.raises(ValueError) as err:
+        MetaStateExplorer(1, 2, 1, **kwargs)
+    assert message in str(err.value)

@@ -1,0 +1,233 @@
+"""State-specific meta-learning of beta(s) and sigma(s, a): the meta explorer with one memory per state."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchparam.config import ConfigError
+from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition
+from torchparam.explore.meta import LONG_AVERAGES, READINGS, _per_run, sigmoid_width
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
+from torchparam.spaces import ParamActionSpace
+
+STATE_IDS = ("auto", "onehot", "hash", "table")
+# odd 64-bit multipliers (as signed int64) of the observation hash
+_MIX = (-7046029254386353131, -4658895280553007687, 6364136223846793005)
+
+
+def observation_hash(obs: Tensor, resolution: float) -> Tensor:
+    """A 64-bit hash ``[R]`` of each row of ``obs`` quantised to multiples of ``resolution``.
+
+    Rows that round to the same grid cell get the same hash; different cells collide with
+    probability about 2^-64. Deterministic (integer arithmetic on int64, wrapping).
+    """
+    cells = torch.round(obs.double() / resolution).long()
+    dims = torch.arange(cells.shape[1], device=obs.device, dtype=torch.long)
+    h = (cells * (dims * 2 + 1)) * _MIX[0]  # position-dependent odd weights
+    h = h ^ (h >> 29)
+    h = h * _MIX[1]
+    acc = torch.zeros(cells.shape[0], dtype=torch.long, device=obs.device)
+    for j in range(cells.shape[1]):  # order-dependent combination
+        acc = (acc ^ h[:, j]) * _MIX[2] + j
+        acc = acc ^ (acc >> 31)
+    return acc
+
+
+class MetaStateExplorer(ExplorationModule):
+    """Meta-learned exploration with running averages and a meta-parameter per state (and per state-action).
+
+    Beyond Khamassi & Tzafestas (2016), "Active exploration in parameterized reinforcement
+    learning": the group's later multi-state work keeps one (r_bar, r_bbar, m) per state for the
+    inverse temperature beta(s), and one per state-action for the width sigma(s, a). Each step
+    updates only the memories of the state visited (and of the action executed there) with the
+    rules of :class:`~torchparam.explore.meta.MetaExplorer`::
+
+        r_bar[s]  += (r - r_bar[s]) / tau1          r_bbar[s] += (u - r_bbar[s]) / tau2   (u = r_bar[s] or r)
+        m[s]      += mu (r_bar[s] - r_bbar[s])      (reading="integrated"; "direct": m[s] = mu (...))
+        the same with r_bar[s, a], r_bbar[s, a], m[s, a] for the executed action a
+        beta(s)    = max(0, slope * m[s] + b0)
+        sigma(s,a) = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(g m[s, a])), floored at 0.1
+
+    With ``sigma_per_action=False``, sigma(s) uses m[s] for every action. With one state and
+    ``sigma_per_action=False`` the explorer equals :class:`MetaExplorer` (without its noise).
+
+    The state of an observation (``state_id``):
+
+    - ``"onehot"``: observations are one-hot vectors of length <= ``states``; s is the index of the 1.
+    - ``"hash"``: observations are quantised to multiples of ``resolution`` and hashed
+      (:func:`observation_hash`); s = hash mod ``states``. Different cells may share a memory
+      (with S cells and N memories, about S^2 / (2N) colliding pairs): choose ``states`` well above
+      the number of contexts.
+    - ``"table"``: a learned context id: the quantised observation's hash is looked up in a
+      table of the cells seen so far, per run; a new cell takes the next free memory, in order of
+      first visit, so distinct cells never share a memory until all ``states`` are taken (later
+      cells then fall back to hash mod ``states``). The table (``keys``, ``used``) is in buffers.
+    - ``"auto"``: ``onehot`` for rows that are one-hot, otherwise ``table``.
+
+    Args:
+        runs: R.
+        num_actions, num_params: K and P of the action space.
+        states: number of memories S (>= 1).
+        state_id: ``"auto"``, ``"onehot"``, ``"hash"`` or ``"table"``.
+        resolution: quantisation step of ``hash`` and ``table`` (> 0).
+        sigma_per_action: one memory per state-action for sigma (else per state).
+        reading, tau1, tau2, mu, b0, slope, g, sigma_max, sigma_zero, long_average, clamp: as in
+            :class:`~torchparam.explore.meta.MetaExplorer`.
+
+    Raises:
+        ValueError: If a value is out of range; the message names the config key.
+        ConfigError: (at a step) observations that do not fit ``state_id`` and ``states``.
+
+    >>> import torch
+    >>> from torchparam.explore.base import Transition
+    >>> from torchparam.spaces import ParamAction
+    >>> ex = MetaStateExplorer(runs=1, num_actions=2, num_params=1, states=3, reading="integrated",
+    ...                        tau1=2, tau2=4, mu=1.0, b0=2.0, g=1.0)
+    >>> s1, a = torch.tensor([[0.0, 1.0, 0.0]]), ParamAction(torch.tensor([0]), torch.zeros(1, 1))
+    >>> no = torch.tensor([False])
+    >>> ex.observe(Transition(s1, a, torch.tensor([1.0]), s1, no, no))
+    >>> ex.m[0].tolist()                      # only state 1 learned
+    [0.0, 0.375, 0.0]
+    >>> round(ex(s1, torch.zeros(1, 2)).beta.item(), 3), ex(torch.eye(3)[:1], torch.zeros(1, 2)).beta.item()
+    (2.375, 2.0)
+    """
+
+    def __init__(self, runs: int, num_actions: int, num_params: int, *, states: int = 16, state_id: str = "auto",
+                 resolution: float = 1e-3, sigma_per_action: bool = True, reading: str = "direct",
+                 tau1: float = 10.0, tau2: float = 50.0, mu: float = 0.2, b0: float = 5.0, slope: float = 1.0,
+                 g: float = 100.0, sigma_max: float = 20.0, sigma_zero: float = 1.0, long_average: str = "r_bar",
+                 clamp: float | None = LOGIT_CLAMP):
+        super().__init__()
+        if isinstance(states, bool) or not isinstance(states, int) or states < 1:
+            raise ValueError(f"explorer.states must be a positive integer, got {states!r}")
+        if state_id not in STATE_IDS:
+            raise ValueError(f"explorer.state_id must be one of {list(STATE_IDS)}, got {state_id!r}")
+        if isinstance(resolution, bool) or not isinstance(resolution, (int, float)) or not math.isfinite(resolution) \
+                or not resolution > 0:
+            raise ValueError(f"explorer.resolution must be a finite number > 0, got {resolution!r}")
+        if reading not in READINGS:
+            raise ValueError(f"explorer.reading must be one of {list(READINGS)}, got {reading!r}")
+        if long_average not in LONG_AVERAGES:
+            raise ValueError(f"explorer.long_average must be one of {list(LONG_AVERAGES)}, got {long_average!r}")
+        if clamp is not None and (isinstance(clamp, bool) or not isinstance(clamp, (int, float))
+                                  or not math.isfinite(clamp)):
+            raise ValueError(f"explorer.clamp must be a finite number or null, got {clamp!r}")
+        if not isinstance(sigma_per_action, bool):
+            raise ValueError(f"explorer.sigma_per_action must be true or false, got {sigma_per_action!r}")
+        if not (isinstance(sigma_max, (int, float)) and math.isfinite(sigma_max)) or not 0 < sigma_zero <= sigma_max:
+            raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
+        checks = {
+            "tau1": (tau1, lambda x: x > 0, "> 0"), "tau2": (tau2, lambda x: x > 0, "> 0"),
+            "mu": (mu, lambda x: x >= 0, ">= 0"), "b0": (b0, lambda x: True, "a finite number"),
+            "slope": (slope, lambda x: x >= 0, ">= 0"), "g": (g, lambda x: x >= 0, ">= 0"),
+            "sigma_max": (sigma_max, lambda x: x > 0, "> 0"), "sigma_zero": (sigma_zero, lambda x: x > 0, "> 0"),
+        }
+        for name, (value, check, expected) in checks.items():
+            self.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+        self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
+        self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
+        for name in ("r_short", "r_long", "m"):  # per state: beta(s)
+            self.register_buffer(name, torch.zeros(runs, states))
+        for name in ("r_short_sa", "r_long_sa", "m_sa"):  # per state-action: sigma(s, a)
+            self.register_buffer(name, torch.zeros(runs, states, num_actions))
+        self.register_buffer("keys", torch.zeros(runs, states, dtype=torch.long))  # the table of state_id="table"
+        self.register_buffer("used", torch.zeros(runs, states, dtype=torch.bool))
+        self.register_buffer("state", torch.zeros(runs, dtype=torch.long))  # the last state visited (for logs)
+        self.register_buffer("visits", torch.zeros(runs, states))
+        self.num_actions, self.num_params, self.states = num_actions, num_params, states
+        self.state_id, self.resolution, self.sigma_per_action, self.clamp = state_id, float(resolution), \
+            sigma_per_action, clamp
+
+    # ---- which state ---------------------------------------------------------------------------
+    def state_of(self, obs: Tensor, learn: bool = False) -> Tensor:
+        """The memory index ``[R]`` of each run's observation (``learn``: enter new cells in the table).
+
+        Raises:
+            ConfigError: observations that ``state_id`` and ``states`` cannot index.
+        """
+        runs = self.state.shape[0]
+        if obs.ndim != 2 or obs.shape[0] != runs:
+            raise ConfigError(f"explorer=meta_state: obs must be [R={runs}, D], got {list(obs.shape)}")
+        onehot = ((obs == 0) | (obs == 1)).all(1) & (obs.sum(1) == 1)
+        if self.state_id == "onehot" or (self.state_id == "auto" and bool(onehot.all())):
+            if not bool(onehot.all()) or obs.shape[1] > self.states:
+                raise ConfigError(
+                    f"explorer=meta_state with state_id={self.state_id} needs one-hot observations of length <= "
+                    f"explorer.states = {self.states}, got shape {list(obs.shape)}"
+                    + ("" if bool(onehot.all()) else " with rows that are not one-hot"))
+            return obs.argmax(dim=1)
+        key = observation_hash(obs, self.resolution)
+        fallback = torch.remainder(key, self.states)
+        if self.state_id == "hash":
+            return fallback
+        match = self.used & (self.keys == key[:, None])
+        found = match.any(1)
+        if learn:
+            free = ~self.used
+            new = ~found & free.any(1)
+            slot = free.float().argmax(1)  # the first free memory
+            if bool(new.any()):
+                rows = torch.nonzero(new).squeeze(1)
+                self.keys[rows, slot[rows]] = key[rows]
+                self.used[rows, slot[rows]] = True
+                match = self.used & (self.keys == key[:, None])
+                found = match.any(1)
+        return torch.where(found, match.float().argmax(1), fallback)
+
+    # ---- beta and sigma ------------------------------------------------------------------------
+    def beta_of(self, state: Tensor) -> Tensor:
+        """beta(s) = max(0, slope * m[s] + b0), ``[R]``."""
+        m = self.m.gather(1, state[:, None]).squeeze(1)
+        return (self.slope * m + self.b0).clamp(min=0.0)
+
+    def sigma_of(self, state: Tensor) -> Tensor:
+        """sigma(s, a) for every action, ``[R, K]`` (floored at 0.1)."""
+        if self.sigma_per_action:
+            m = self.m_sa[torch.arange(state.shape[0], device=state.device), state]
+        else:
+            m = self.m.gather(1, state[:, None]).expand(-1, self.num_actions)
+        return sigmoid_width(self.g[:, None] * m, self.sigma_max, self.sigma_zero).clamp(min=SIGMA_FLOOR)
+
+    def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        state = self.state_of(obs)
+        beta = self.beta_of(state)
+        sigma = self.sigma_of(state).unsqueeze(-1).expand(-1, -1, self.num_params)
+        return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
+            generator: torch.Generator | None) -> Decision:
+        """Enter a new observation cell in the table (``state_id="table"``/``"auto"``), then sample."""
+        self.state.copy_(self.state_of(obs, learn=True))
+        return super().act(obs, q, theta, space, generator)
+
+    # ---- learning ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def observe(self, transition: Transition) -> None:
+        """Update the averages and meta-parameters of the state visited (and of the action executed there)."""
+        r = transition.reward.to(self.r_short.dtype)
+        runs = self.state.shape[0]
+        if r.shape != (runs,):
+            raise ValueError(f"explorer=meta_state: reward must have shape [{runs}], got {list(r.shape)}")
+        s = self.state_of(transition.obs, learn=True)
+        a = transition.action.action.to(s.device)
+        rows = torch.arange(runs, device=s.device)
+        self.state.copy_(s)
+        self.visits[rows, s] += 1
+        for short, long, meta, index in ((self.r_short, self.r_long, self.m, (rows, s)),
+                                         (self.r_short_sa, self.r_long_sa, self.m_sa, (rows, s, a))):
+            r_short = short[index] + (r - short[index]) / self.tau1
+            r_long = long[index] + (torch.where(self.filter_r, r, r_short) - long[index]) / self.tau2
+            change = self.mu * (r_short - r_long)
+            short[index], long[index] = r_short, r_long
+            meta[index] = torch.where(self.integrated, meta[index] + change, change)
+
+    def stats(self) -> dict[str, Tensor]:
+        rows = torch.arange(self.state.shape[0], device=self.state.device)
+        s = self.state
+        return {"meta/state": s.to(self.m.dtype), "meta/m": self.m[rows, s].clone(),
+                "meta/r_short": self.r_short[rows, s].clone(), "meta/r_long": self.r_long[rows, s].clone(),
+                "meta/states_used": (self.visits > 0).sum(1).to(self.m.dtype)}

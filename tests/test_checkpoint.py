@@ -1,5 +1,6 @@
 """Checkpoints: atomic writes and a resume that continues bit for bit."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -26,9 +27,9 @@ def tb_steps(run_dir, tag):
     return [e.step for e in acc.Scalars(tag)]
 
 
-@pytest.mark.parametrize("explorer", ["fixed"])
-def test_resume_continues_identically(tmp_path, explorer):
-    common = [f"explorer={explorer}", "runs=3", "seed=5", "figure=false", "env.switch_period=150"]
+@pytest.mark.parametrize("explorer,keep", [("fixed", "all"), ("meta", "mean")])
+def test_resume_continues_identically(tmp_path, explorer, keep):
+    common = [f"explorer={explorer}", "runs=3", "seed=5", "figure=false", "env.switch_period=150", f"metrics.keep={keep}"]
     whole, part = tmp_path / "whole", tmp_path / "part"
     assert run_cli(*common, "steps=400", f"hydra.run.dir={whole}").returncode == 0
     first = run_cli(*common, "steps=200", "checkpoint_every=100", f"hydra.run.dir={part}")
@@ -45,6 +46,8 @@ def test_resume_continues_identically(tmp_path, explorer):
         for k, v in ca[group].items():
             assert torch.equal(v, cb[group][k]), (group, k)
     assert torch.equal(ca["generator"], cb["generator"])
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (whole, part))
+    assert sa == sb and len(sa["phases"]) == 3  # the phase sums of keep=mean cross the resume too
     steps = tb_steps(part, "env/engagement")
     assert steps == list(range(400))  # no duplicated or backward steps across the resume
     assert (part / ".hydra" / "config.yaml").is_file() and (part / ".hydra-resume" / "overrides.yaml").is_file()

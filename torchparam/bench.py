@@ -11,6 +11,8 @@ ratio of the two: on a shared machine, only such side-by-side ratios are compara
     python -m torchparam.bench --json bench.json                 # the full table (several minutes)
     python -m torchparam.bench --quick                           # runs 1, 100, 1000; fewer steps
     python -m torchparam.bench --side-by-side --explorers fixed  # reference vs library at R=1 only
+    python -m torchparam.bench --compile 20 --runs 1,10,100      # compiled steps (the config's compile=20)
+    python -m torchparam.bench --metrics mean --runs 10000       # the reduced-metrics mode
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ def machine() -> dict:
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
-def build(explorer: str, runs: int, steps: int, device: str, metrics: str, threads: int):
+def build(explorer: str, runs: int, steps: int, device: str, metrics: str, threads: int, compile: int = 0):
     """A composed experiment of the engagement task, as ``python -m torchparam.run`` builds it."""
     from hydra import compose, initialize_config_dir, initialize_config_module
 
@@ -66,7 +68,7 @@ def build(explorer: str, runs: int, steps: int, device: str, metrics: str, threa
 
     conf = run_app.config_path()
     overrides = [f"explorer={explorer}", f"runs={runs}", f"steps={steps}", f"device={device}",
-                 f"metrics.keep={metrics}", f"threads={threads}"]
+                 f"metrics.keep={metrics}", f"threads={threads}", f"compile={compile}"]
     if conf.startswith("pkg://"):
         ctx = initialize_config_module(config_module=conf[len("pkg://"):], version_base="1.3")
     else:
@@ -84,26 +86,34 @@ def _sync(device: str) -> None:
 
 
 def measure_library(explorer: str, runs: int, steps: int, device: str, metrics: str = "all", threads: int = 1,
-                    rounds: int = 5, side_by_side: bool = False) -> dict:
-    """Time the step loop of one experiment in ``rounds`` segments (the reference between them if asked)."""
-    exp = build(explorer, runs, steps + WARMUP, device, metrics, threads)
-    for _ in range(WARMUP):  # first-call overheads and buffer allocation
+                    rounds: int = 5, side_by_side: bool = False, compile: int = 0) -> dict:
+    """Time the step loop of one experiment in ``rounds`` segments (the reference between them if asked).
+
+    The warm-up (first-call overheads, buffer allocation, and with ``compile`` the compilation) is
+    not timed; its wall time is reported as ``warmup_s``.
+    """
+    warmup = 2 * compile if compile else WARMUP
+    exp = build(explorer, runs, steps + warmup + compile, device, metrics, threads, compile)
+    start = time.perf_counter()
+    while exp.t < warmup:
         exp.step()
     _sync(device)
-    bounds = [WARMUP + round(i * steps / rounds) for i in range(rounds + 1)]
-    rates, reference, wall = [], [], 0.0
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    warmup_s = time.perf_counter() - start
+    bounds = [warmup + round(i * steps / rounds) for i in range(rounds + 1)]
+    rates, reference, wall, done = [], [], 0.0, 0
+    for b in bounds[1:]:
         if side_by_side:
             reference.append(measure_reference(max(steps // rounds, 100), device)["agent_steps_per_s"])
-        start = time.perf_counter()
+        start, a = time.perf_counter(), exp.t
         while exp.t < b:
             exp.step()
         _sync(device)
         seconds = time.perf_counter() - start
-        wall += seconds
-        rates.append(runs * (b - a) / seconds)
+        wall, done = wall + seconds, done + exp.t - a
+        rates.append(runs * (exp.t - a) / seconds)
     exp.recorder.flush()
-    rec = {"agent_steps_per_s": statistics.median(rates), "agent_steps_per_s_rounds": rates, "wall_s": wall}
+    rec = {"agent_steps_per_s": statistics.median(rates), "agent_steps_per_s_rounds": rates, "wall_s": wall,
+           "steps_timed": done, "warmup_s": round(warmup_s, 2)}
     if side_by_side:
         rec["reference_agent_steps_per_s"] = statistics.median(reference)
         rec["speedup_vs_reference"] = statistics.median(lib / ref for lib, ref in zip(rates, reference))
@@ -167,10 +177,11 @@ def one(args: argparse.Namespace) -> dict:
         rec = {"agent_steps_per_s": statistics.median(rates), "agent_steps_per_s_rounds": rates}
     else:
         rec = measure_library(args.explorer, args.runs, args.steps, args.device, args.metrics, args.threads,
-                              args.rounds, side_by_side=args.side_by_side)
+                              args.rounds, side_by_side=args.side_by_side, compile=args.compile)
     return {"explorer": args.explorer, "runs": args.runs, "steps": args.steps, "device": args.device,
             "agent_steps_per_s": rec.pop("agent_steps_per_s"), "peak_rss_mb": round(peak_rss_mb(), 1),
-            "metrics": args.metrics, "threads": args.threads, **rec, **machine()}
+            "metrics": args.metrics, "threads": args.threads, "compile": 0 if args.explorer == "reference" else
+            args.compile, **rec, **machine()}
 
 
 def row_line(rec: dict) -> str:
@@ -191,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=5, help="timed segments per row; the median is reported")
     parser.add_argument("--metrics", default="all", choices=("all", "mean"), help="metrics.keep of the runs")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (the config's `threads`)")
+    parser.add_argument("--compile", type=int, default=0,
+                        help="steps per compiled call (the config's `compile`; 0: eager); must divide 1000")
     parser.add_argument("--side-by-side", action="store_true",
                         help="only the reference and the one-run library rows, interleaved in one process each")
     parser.add_argument("--no-reference", action="store_true", help="skip the reference row")
@@ -215,14 +228,15 @@ def main(argv: list[str] | None = None) -> int:
     rows += [(ex, r) for ex in args.explorers.split(",") for r in runs]
     info = machine()
     print(f"torchparam bench: {info['cpu']}, {info['cores']} cores, torch {info['torch']}, python {info['python']}, "
-          f"device {args.device}, metrics {args.metrics}, threads {args.threads}, median of {args.rounds} rounds")
+          f"device {args.device}, metrics {args.metrics}, threads {args.threads}, compile {args.compile}, "
+          f"median of {args.rounds} rounds")
     print(f"{'explorer':>10} {'runs':>6} {'steps':>6} {'agent-steps/s':>15} {'peak RSS MB':>12} {'load':>6}")
     records, failed = [], 0
     for explorer, r in rows:
         # a fresh process per row: peak memory is per configuration, and rows share no caches
         cmd = [sys.executable, "-m", "torchparam.bench", "--one", "--explorer", explorer, "--runs", str(r),
                "--steps", str(args.steps), "--device", args.device, "--metrics", args.metrics,
-               "--threads", str(args.threads), "--rounds", str(args.rounds)]
+               "--threads", str(args.threads), "--rounds", str(args.rounds), "--compile", str(args.compile)]
         if r == 1 and explorer != "reference":
             cmd.append("--side-by-side")
         env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}

@@ -34,7 +34,8 @@ def save_checkpoint(path: Path, exp: Any, config_yaml: str, tb_written: int) -> 
         "env": exp.env.state_dict(),
         "obs": exp.obs,
         "generator": exp.generator.get_state(),
-        "metrics": {name: buf for name, buf in exp.recorder.arrays_torch(exp.t).items()},
+        # views at the end (they then hold just the steps done); copies before it, which hold no unfilled tail
+        "metrics": exp.recorder.arrays_torch(exp.t, copy=exp.t < exp.recorder.steps),
         "shared": sorted(exp.recorder.shared),
     }
     tmp = path.with_name(path.name + ".tmp")

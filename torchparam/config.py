@@ -238,6 +238,7 @@ class RunConfig:
     resume: Optional[str] = None
     check_finite: bool = True
     threads: int = 1
+    compile: int = 0
     metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig())
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 
@@ -297,6 +298,12 @@ def check_run_config(cfg: DictConfig) -> None:
         value = cfg[key]
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ConfigError(f"{key} must be a positive integer, got {value!r}")
+    if isinstance(cfg.compile, bool) or not isinstance(cfg.compile, int) or cfg.compile < 0:
+        raise ConfigError(f"compile must be an integer >= 0 (0: eager; k: k steps per compiled call), "
+                          f"got {cfg.compile!r}")
+    for key in ("flush_every", "checkpoint_every"):
+        if cfg.compile and cfg[key] % cfg.compile:
+            raise ConfigError(f"compile={cfg.compile} must divide {key}={cfg[key]} (the loop writes at chunk ends)")
     if cfg.metrics.keep not in ("all", "mean"):
         raise ConfigError(f"metrics.keep must be 'all' or 'mean', got {cfg.metrics.keep!r}")
     if any(not 0.0 <= q <= 1.0 for q in cfg.metrics.quantiles):

@@ -1,9 +1,14 @@
-"""Pure tensor maths of the method, with shape checks: TD errors, softmax choice, CACLA steps."""
+"""Pure tensor maths of the method, with shape checks: TD errors, softmax choice, CACLA steps, random draws."""
 
 from __future__ import annotations
 
+from typing import NamedTuple, Sequence
+
 import torch
 from torch import Tensor
+
+#: The kinds of random tensors the library draws (see :func:`draw`).
+DRAWS = ("exponential", "normal", "uniform", "integers")
 
 #: The authors' code clamps beta * value at this level before exponentiating.
 LOGIT_CLAMP = 700.0
@@ -78,8 +83,70 @@ def sample_categorical(logits: Tensor, generator: torch.Generator | None) -> tup
         probs = torch.softmax(logits.t(), dim=0).t()
     else:
         probs = torch.softmax(logits, dim=-1)
-    noise = torch.empty(probs.shape, dtype=probs.dtype, device=probs.device).exponential_(generator=generator)
-    return torch.div(probs.detach(), noise, out=noise).argmax(-1), probs
+    noise = draw("exponential", probs.shape, generator, dtype=probs.dtype, device=probs.device)
+    return probs.detach().div(noise).argmax(-1), probs
+
+
+class Draw(NamedTuple):
+    """What one random tensor of a step is: kind, shape, dtype, device (and the bound of integers)."""
+
+    kind: str
+    shape: tuple[int, ...]
+    dtype: torch.dtype
+    device: torch.device
+    high: int | None = None
+
+
+def draw(kind: str, shape: Sequence[int], generator: torch.Generator | "Drawn" | None, *,
+         dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
+         high: int | None = None) -> Tensor:
+    """One random tensor: ``"exponential"`` (Exp(1)), ``"normal"`` (N(0, 1)), ``"uniform"`` ([0, 1)) or
+    ``"integers"`` (``[0, high)``, int64), drawn from ``generator``.
+
+    Every random number of the step loop comes through here, so that a :class:`Drawn` (numbers drawn
+    beforehand, in the same order, from the same generator) can stand in for the generator where
+    one cannot be passed (a compiled step).
+    """
+    if isinstance(generator, Drawn):
+        return generator.take(Draw(kind, tuple(shape), dtype, torch.device(device or "cpu"), high))
+    if kind == "exponential":
+        return torch.empty(tuple(shape), dtype=dtype, device=device).exponential_(generator=generator)
+    if kind == "normal":
+        return torch.randn(tuple(shape), generator=generator, dtype=dtype, device=device)
+    if kind == "uniform":
+        return torch.rand(tuple(shape), generator=generator, dtype=dtype, device=device)
+    if kind == "integers":
+        return torch.randint(high, tuple(shape), generator=generator, device=device)
+    raise ValueError(f"draw: kind must be one of {list(DRAWS)}, got {kind!r}")
+
+
+class Drawn:
+    """Random tensors drawn beforehand, handed out in order: a stand-in for the generator of a step.
+
+    ``Drawn(None)`` hands out placeholders and keeps the list of what was asked (:attr:`asked`): a dry
+    run of a step finds the draws it makes. ``Drawn(tensors)`` hands out the tensors, which
+    :meth:`ahead` drew from the real generator in the order the eager steps would have drawn them.
+
+    >>> plan = Drawn(None); _ = draw("normal", (2, 1), plan); plan.asked[0].kind
+    'normal'
+    """
+
+    def __init__(self, tensors: Sequence[Tensor] | None):
+        self.tensors, self.asked = tensors, []
+
+    def take(self, want: Draw) -> Tensor:
+        i = len(self.asked)
+        self.asked.append(want)
+        if self.tensors is None:  # a dry run: any valid numbers do
+            return torch.ones(want.shape, dtype=torch.int64 if want.kind == "integers" else want.dtype,
+                              device=want.device) * (0 if want.kind == "integers" else 0.5)
+        return self.tensors[i]
+
+    @staticmethod
+    def ahead(plan: Sequence[Draw], steps: int, generator: torch.Generator) -> list[list[Tensor]]:
+        """The tensors of ``steps`` steps that draw ``plan`` each, from ``generator``, in step order."""
+        return [[draw(d.kind, d.shape, generator, dtype=d.dtype, device=d.device, high=d.high) for d in plan]
+                for _ in range(steps)]
 
 
 def run_index(runs: int, device: torch.device) -> Tensor:

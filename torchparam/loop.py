@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import signal
 import sys
@@ -22,6 +23,7 @@ from torchparam.config import ConfigError, build, check_run_config, to_container
 from torchparam.dashboard import Dashboard
 from torchparam.envs.base import TensorEnv
 from torchparam.explore.base import ExplorationModule, Transition
+from torchparam.functional import Drawn
 from torchparam.hparams import run_hparams
 from torchparam.recorder import Recorder, per_run_means, run_count, save_npz
 
@@ -36,16 +38,26 @@ class Experiment:
         steps: T, the number of steps to record.
         generator: the one source of randomness of all R runs.
         recorder: where the trajectories go (default: a :class:`Recorder` keeping every run's values).
+        compile: 0 (eager), or a number k of steps that :meth:`step` advances at once, through one
+            ``torch.compile``-d call of k unrolled steps (see below).
 
     With ``check_finite`` (on by default) the run stops at the first NaN or infinite reward, Q-value,
     value, theta or recorded explorer statistic, naming the quantity, the run and the step; the check
     runs once per recorder chunk (every few steps, one host synchronisation), and the steps after the
     faulty one are dropped. The explorer's other per-run float buffers are checked at the same time,
     with the step of the check.
+
+    Compiled steps (``compile=k``) pay where a step is many tiny operations (few runs): the random
+    numbers of k steps are drawn first, from the same generator in the same order as k eager steps
+    would draw them (:class:`~torchparam.functional.Drawn`), and the k steps then run as one call. The
+    task must offer ``optimal(t)`` and ``respond(action, a_star, mu_star)`` (the engagement task
+    does); steps that do not fill a whole chunk aligned on multiples of k run eagerly. A compiled run
+    is reproducible, but its numbers differ from an eager run's in the last bits (fused arithmetic),
+    and the first call compiles for a minute or so.
     """
 
     def __init__(self, env: TensorEnv, agent: ParamActorCritic, explorer: ExplorationModule, steps: int,
-                 generator: torch.Generator, recorder: Recorder | None = None):
+                 generator: torch.Generator, recorder: Recorder | None = None, compile: int = 0):
         self.env, self.agent, self.explorer, self.generator = env, agent, explorer, generator
         self.recorder = Recorder(env.runs, steps) if recorder is None else recorder
         self.steps = steps
@@ -53,44 +65,57 @@ class Experiment:
         self.t = 0
         self.check_finite = True
         self.per_run: dict[str, np.ndarray] = {}  # [R] arrays saved beside the trajectories (sweep values)
+        if compile and not (hasattr(env, "optimal") and hasattr(env, "respond")):
+            raise ConfigError(f"compile={compile} needs a task with optimal(t) and respond(action, a_star, mu_star) "
+                              f"(the engagement task), got {type(env).__name__}")
+        self.compile = int(compile)
+        self._compiled = torch.compile(_chunk, dynamic=False) if compile else None
+        self._plan: list | None = None
 
     @torch.no_grad()
     def step(self) -> None:
-        """Advance every run by one step and record it (entry t describes step t)."""
-        env, agent, explorer, obs = self.env, self.agent, self.explorer, self.obs
-        if hasattr(env, "optimal"):
-            a_star, mu_star = env.optimal(self.t)
-            self.recorder.record_shared(self.t, {"optimal_action": a_star, "optimal_param": float(mu_star)})
-        decision, theta = agent.act(obs, explorer, self.generator)
-        result = env.step(decision.action, self.generator)
-        explorer.observe(Transition(obs, decision.action, result.reward, result.next_obs,
-                                    result.terminated, result.truncated))
-        update = agent.update(obs, decision.action, result.reward, result.next_obs, result.terminated, theta=theta,
-                              center=decision.center)
-        squeeze = (lambda x: x.squeeze(-1)) if env.space.num_params == 1 else (lambda x: x)  # noqa: E731
-        self.recorder.record(self.t, {
-            **result.info,
-            "reward": result.reward,
-            "action": decision.action.action,
-            "param": squeeze(decision.action.param),
-            "beta": decision.beta,
-            "sigma": squeeze(decision.sigma),
-            "prob": decision.probs,
-            "theta": squeeze(theta),
-            "td_error": update.td_error,
-            "q_error": update.q_error,
-            "q": update.q,
-            "value": update.value,
-            **{tag.replace("/", "_"): value for tag, value in explorer.stats().items()},
-        })
-        self.obs = result.obs
-        self.t += 1
+        """Advance every run by one step (a chunk of ``compile`` steps when compiled) and record it.
+
+        Entry t of the records describes step t.
+        """
+        if self._compiled is not None and self.t % self.compile == 0 and self.t + self.compile <= self.steps:
+            self._step_compiled()
+        else:
+            if hasattr(self.env, "optimal"):
+                a_star, mu_star = self.env.optimal(self.t)
+                self.recorder.record_shared(self.t, {"optimal_action": a_star, "optimal_param": float(mu_star)})
+            self.obs, values = transition(self.agent, self.explorer, self.env, self.obs, self.generator)
+            self.recorder.record(self.t, values)
+            self.t += 1
         if self.check_finite:
             if not self.recorder.watch:
                 self.recorder.watch = ("reward", "q", "value", "theta",
-                                       *(tag.replace("/", "_") for tag in explorer.stats()))
-            if self.t % self.recorder.chunk == 0 or self.t == self.steps or self.recorder.non_finite:
+                                       *(tag.replace("/", "_") for tag in self.explorer.stats()))
+            if self.t % self.recorder.chunk < self.compile or self.t % self.recorder.chunk == 0 \
+                    or self.t == self.steps or self.recorder.non_finite:
                 self._check_finite()
+
+    def _step_compiled(self) -> None:
+        """Steps ``[t, t + compile)`` in one compiled call: draw their random numbers, run them, record them."""
+        k, t0, env = self.compile, self.t, self.env
+        if self._plan is None:  # which random tensors a step draws: a dry run on copies
+            agent, explorer, scratch = copy.deepcopy((self.agent, self.explorer, env))
+            plan = Drawn(None)
+            transition(agent, explorer, scratch, self.obs, plan, env.optimal(t0))
+            self._plan = plan.asked
+            for real, dry in zip(self.explorer.modules(), explorer.modules()):  # the values it derived from its
+                real.__dict__.setdefault("_derived", {}).update(dry.__dict__.get("_derived", {}))  # buffers
+        optimal = [env.optimal(t) for t in range(t0, t0 + k)]
+        for t, (a_star, mu_star) in enumerate(optimal, start=t0):
+            self.recorder.record_shared(t, {"optimal_action": a_star, "optimal_param": float(mu_star)})
+        device = self.obs.device
+        a_stars = torch.tensor([a for a, _ in optimal], device=device)
+        mu_stars = torch.tensor([float(m) for _, m in optimal], device=device)
+        draws = Drawn.ahead(self._plan, k, self.generator)
+        self.obs, chunks = self._compiled(self.agent, self.explorer, env, self.obs, draws, a_stars, mu_stars)
+        env.t += k  # respond() leaves the task's clock to its caller
+        self.recorder.record_chunk(t0, chunks)
+        self.t += k
 
     def _check_finite(self) -> None:
         """Stop at the first non-finite value, naming the tensor, the run and the step (one host sync a chunk)."""
@@ -108,6 +133,46 @@ class Experiment:
                 which, run = (~ok).nonzero()[0].tolist()
                 raise NonFiniteError(f"non-finite value in {list(state)[which]} of run {run} at step {self.t - 1} "
                                      f"(checked every {self.recorder.chunk} steps; its recorded values were finite)")
+
+
+def transition(agent: ParamActorCritic, explorer: ExplorationModule, env: TensorEnv, obs: torch.Tensor,
+               generator: torch.Generator | Drawn, optimal: tuple | None = None) -> tuple[torch.Tensor, dict]:
+    """One step of every run: act, step the task, observe, learn; the next observation and what to record.
+
+    Args:
+        optimal: ``(a_star, mu_star)`` to :meth:`respond` to instead of calling ``env.step`` (compiled steps).
+    """
+    decision, theta = agent.act(obs, explorer, generator)
+    result = env.step(decision.action, generator) if optimal is None else env.respond(decision.action, *optimal)
+    explorer.observe(Transition(obs, decision.action, result.reward, result.next_obs,
+                                result.terminated, result.truncated))
+    update = agent.update(obs, decision.action, result.reward, result.next_obs, result.terminated, theta=theta,
+                          center=decision.center)
+    squeeze = (lambda x: x.squeeze(-1)) if env.space.num_params == 1 else (lambda x: x)  # noqa: E731
+    return result.obs, {
+        **result.info,
+        "reward": result.reward,
+        "action": decision.action.action,
+        "param": squeeze(decision.action.param),
+        "beta": decision.beta,
+        "sigma": squeeze(decision.sigma),
+        "prob": decision.probs,
+        "theta": squeeze(theta),
+        "td_error": update.td_error,
+        "q_error": update.q_error,
+        "q": update.q,
+        "value": update.value,
+        **{tag.replace("/", "_"): value for tag, value in explorer.stats().items()},
+    }
+
+
+def _chunk(agent, explorer, env, obs, draws, a_stars, mu_stars):
+    """``len(draws)`` transitions unrolled (the body of a compiled call); the records stacked ``[k, R, ...]``."""
+    records = []
+    for i, drawn in enumerate(draws):
+        obs, values = transition(agent, explorer, env, obs, Drawn(drawn), (a_stars[i], mu_stars[i]))
+        records.append(values)
+    return obs, {name: torch.stack([r[name] for r in records]) for name in records[0]}
 
 
 class NonFiniteError(FloatingPointError):
@@ -144,7 +209,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
     recorder = Recorder(runs, int(cfg.steps), keep=cfg.metrics.keep, quantiles=list(cfg.metrics.quantiles),
                         quantiles_of=list(cfg.metrics.quantiles_of))
-    exp = Experiment(env, agent, explorer, int(cfg.steps), generator, recorder=recorder)
+    exp = Experiment(env, agent, explorer, int(cfg.steps), generator, recorder=recorder, compile=int(cfg.compile))
     exp.check_finite = bool(cfg.check_finite)
     exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
     return exp
@@ -254,9 +319,9 @@ def run_experiment(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
                     bar.update()
                     if cfg.checkpoint and cfg.checkpoint_every and exp.t % cfg.checkpoint_every == 0:
                         save_checkpoint(out_dir / CHECKPOINT, exp, config_yaml, exp.t)
-                        dashboard.write(exp.recorder.arrays(exp.t), exp.t)
+                        dashboard.write(exp.recorder.arrays(exp.t, copy=False), exp.t)
                     elif exp.t % cfg.flush_every == 0 and not (cfg.checkpoint and cfg.checkpoint_every):
-                        dashboard.write(exp.recorder.arrays(exp.t), exp.t)
+                        dashboard.write(exp.recorder.arrays(exp.t, copy=False), exp.t)
         except BaseException as error:
             failure = error
         finally:
@@ -307,7 +372,7 @@ class _signals_as_interrupts:
 def write_artifacts(exp: Experiment, cfg: DictConfig, out_dir: Path, dashboard: Dashboard,
                     status: str = "ok") -> dict[str, Any]:
     """Save ``metrics.npz``, ``summary.json``, the TensorBoard tail and ``figures/run.png`` of steps done."""
-    arrays = {**exp.recorder.arrays(exp.t), **exp.per_run}
+    arrays = {**exp.recorder.arrays(exp.t, copy=False), **exp.per_run}  # read-only views: no second copy
     save_npz(out_dir / "metrics.npz", arrays)
     summary = {"status": status, **summarize(arrays, cfg, exp.t)}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))

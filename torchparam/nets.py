@@ -82,7 +82,8 @@ class RunLinear(nn.Module):
             self.weight[:, 0].scatter_add_(1, index, x * value)
         else:
             runs, features = x.shape
-            self.weight.scatter_add_(2, index.unsqueeze(1).expand(runs, features, -1), x.unsqueeze(2) * value.unsqueeze(1))
+            self.weight.scatter_add_(2, index.unsqueeze(1).expand(runs, features, -1),
+                                     x.unsqueeze(2) * value.unsqueeze(1))
         if self.bias is not None:
             self.bias.scatter_add_(1, index, value)
 

@@ -123,7 +123,21 @@ class Recorder:
                 changed = next(k for k, v, b in zip(names, values.values(), before) if v._version != b)
                 raise RuntimeError(f"recorded value {changed!r} of step {t0 + i} was written in place before it "
                                    "was saved; record a copy (for example .clone())")
-        chunks = {name: self._write(name, [values[name] for values in pending], t0) for name in names}
+        self._commit(t0, n, {name: self._write(name, [values[name] for values in pending], t0) for name in names})
+
+    def record_chunk(self, t0: int, chunks: dict[str, Tensor]) -> None:
+        """Write steps ``[t0, t0 + n)`` of every named per-run value at once, each stacked ``[n, R, ...]``."""
+        self.flush()
+        n = len(next(iter(chunks.values())))
+        written = {}
+        for name, chunk in chunks.items():
+            if name not in self.data:
+                self._allocate(name, chunk[0], per_run=True)
+            written[name] = chunk if self.keep == "mean" else self.data[name][t0:t0 + n].copy_(chunk)
+        self._commit(t0, n, written)
+
+    def _commit(self, t0: int, n: int, chunks: dict[str, Tensor]) -> None:
+        """Look for non-finite values among the watched chunks, then reduce them (keep="mean")."""
         stop = n
         if self.watch and self.non_finite is None:
             found = _first_non_finite({k: chunks[k] for k in self.watch if k in chunks}, t0)
@@ -251,20 +265,36 @@ class Recorder:
 
     def load(self, arrays: dict[str, Tensor], shared: set[str], device: torch.device | str = "cpu") -> None:
         """Refill the buffers from saved steps (for a resume; the capacity may have grown)."""
-        if self.keep != "all":
-            raise ValueError("resume: a run that keeps metrics.keep=mean cannot be resumed (its per-run sums "
-                             "are not checkpointed); rerun it, or keep all metrics")
         self.data, self.shared, self._pending, self._versions, self._pending_shared = {}, set(), [], [], []
+        sums = {name[:-len("_segment_sum")] for name in arrays if name.endswith("_segment_sum")}
         for name, saved in arrays.items():
             per_run = name not in shared
+            if name == "segment_start" or any(name == f"{x}_segment_{kind}" for x in sums for kind in ("sum", "count")):
+                continue
+            if per_run and self.keep == "mean":
+                saved = saved[0]  # the mean run
+                per_run = False
             upto = saved.shape[1] if per_run else saved.shape[0]
             if upto == 0:
                 continue
             if upto > self.steps:
                 raise ValueError(f"resume: the checkpoint holds {upto} steps, more than steps={self.steps}")
-            example = saved[:, 0] if per_run else saved[0]
-            buf = self._allocate(name, example.to(device), per_run)
+            if self.keep == "mean" and name not in shared:
+                fill = 0 if saved.dtype in (torch.bool, torch.int64, torch.int32) else float("nan")
+                buf = self.data[name] = torch.full((self.steps, *saved.shape[1:]), fill, dtype=saved.dtype,
+                                                   device=device)
+            else:
+                buf = self._allocate(name, (saved[:, 0] if per_run else saved[0]).to(device), per_run)
             buf[:upto] = (saved.transpose(0, 1) if per_run else saved).to(device)
+        if sums:  # keep="mean": the per-run sums and counts over segments, and the segment in progress
+            starts = arrays["segment_start"]
+            self._segment_start = [int(s) for s in starts]
+            for name in sums:
+                for kind, into in (("sum", self._sums), ("count", self._counts)):
+                    saved = arrays[f"{name}_segment_{kind}"].to(device).view(len(starts), -1)
+                    into[name] = [row.clone() for row in saved]
+            last = [self.data[name][len(arrays[name]) - 1].item() for name in self.data if name in self.shared]
+            self._segment_key = tuple(last)
 
 
 def _first_non_finite(chunks: dict[str, Tensor], t0: int) -> NonFinite | None:

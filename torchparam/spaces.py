@@ -7,7 +7,7 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from torchparam.functional import sample_categorical
+from torchparam.functional import draw, sample_categorical
 
 
 class ParamAction(NamedTuple):
@@ -113,7 +113,7 @@ class ParamActionSpace:
             ``[R, P]`` executed parameters.
         """
         if self.grid is None:
-            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            noise = draw("normal", mean.shape, generator, device=mean.device, dtype=mean.dtype)
             return self.clip(action, mean + sigma * noise)
         grid = self.grid.to(mean.device, mean.dtype)
         low, high = self.bounds_of(action)
@@ -126,7 +126,7 @@ class ParamActionSpace:
     def uniform_sample(self, action: Tensor, generator: torch.Generator | None) -> Tensor:
         """Parameters drawn uniformly within the chosen actions' bounds (on the grid when there is one)."""
         low, high = self.bounds_of(action)
-        u = torch.rand(low.shape, generator=generator, device=low.device, dtype=low.dtype)
+        u = draw("uniform", low.shape, generator, device=low.device, dtype=low.dtype)
         return self.clip(action, low + u * (high - low))
 
     def check(self, action: Tensor, param: Tensor, runs: int) -> None:

@@ -107,7 +107,13 @@ class EngagementTask(TensorEnv):
 
     def step(self, action: ParamAction, generator: torch.Generator | None = None) -> StepResult:
         self.space.check(action.action, action.param, self.runs)
-        a_star, mu_star = self.schedule.at(self.t)
+        result = self.respond(action, *self.schedule.at(self.t))
+        self.t += 1
+        return result
+
+    def respond(self, action: ParamAction, a_star: int | Tensor, mu_star: float | Tensor) -> StepResult:
+        """The human's response to ``action`` when ``(a_star, mu_star)`` is optimal: :meth:`step` without
+        the checks and the clock (a compiled loop calls it with the schedule's values as tensors)."""
         x = self.space.clip(action.action, action.param)[:, 0]
         clipped = (x != action.param[:, 0]).to(x.dtype)  # out of bounds (or off the grid): counted, then clipped
         e = self.engagement
@@ -122,7 +128,6 @@ class EngagementTask(TensorEnv):
             mid = 0.5 * (self.e_min + self.e_max)
             reward = 0.3 * (e_next - mid) / mid + 0.7 * 2.0 * (e_next - e)
         self.engagement = e_next
-        self.t += 1
         return StepResult(self.feature, reward, self._never, self._never, self.feature,
                           {"engagement": e_next, "clipped": clipped})
 

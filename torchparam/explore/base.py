@@ -103,8 +103,10 @@ def derived(module: nn.Module, key: str, compute, *tensors: Tensor):
     Python bool, on every step.
     """
     memo = module.__dict__.setdefault("_derived", {})
-    stamp = [(t, t._version) for t in tensors]
     hit = memo.get(key)
+    if hit is not None and torch.compiler.is_compiling():  # buffers do not change within a compiled run
+        return hit[1]
+    stamp = [(t, t._version) for t in tensors]
     if hit is not None and all(a is t and v == t._version for (a, v), t in zip(hit[0], tensors)):
         return hit[1]
     value = compute(*tensors)

@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule
 from torchparam.explore.meta import _check_clamp, _per_run
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, run_index
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, draw, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 MODES = ("greedy", "softmax")
@@ -102,13 +102,13 @@ class EpsilonExplorer(ExplorationModule):
         """Draw explore-or-exploit per run, then the action and its parameters (see the class docstring)."""
         runs, k, dev = q.shape[0], q.shape[1], q.device
         eps = self.epsilon_now()
-        explore = torch.rand(runs, generator=generator, device=dev) < eps.to(dev)
-        uniform = torch.randint(k, (runs,), generator=generator, device=dev)
+        explore = draw("uniform", (runs,), generator, device=dev) < eps.to(dev)
+        uniform = draw("integers", (runs,), generator, device=dev, high=k)
         pi = self._exploit_probs(q)
         if self.mode == "greedy":
             exploit = q.argmax(dim=1)
         else:
-            exploit = torch.multinomial(pi, 1, generator=generator).squeeze(1)
+            exploit = pi.div(draw("exponential", pi.shape, generator, dtype=pi.dtype, device=dev)).argmax(-1)
         action = torch.where(explore, uniform, exploit)
         centre = theta[run_index(runs, dev), action]
         random_param = space.uniform_sample(action, generator)

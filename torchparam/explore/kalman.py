@@ -132,7 +132,8 @@ class KalmanExplorer(ExplorationModule):
     def widths(self, variance: Tensor) -> Tensor:
         """sigma_a = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(-nu P_aa)), floored, ``[R, K]``."""
         shift = derived(self, "shift", width_shift, self.sigma_max, self.sigma_zero)
-        return sigmoid_width(-self.nu[:, None] * variance, self.sigma_max, self.sigma_zero, shift).clamp(min=SIGMA_FLOOR)
+        width = sigmoid_width(-self.nu[:, None] * variance, self.sigma_max, self.sigma_zero, shift)
+        return width.clamp(min=SIGMA_FLOOR)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         mean, var = self.values(self.state_of(obs))
@@ -152,11 +153,16 @@ class KalmanExplorer(ExplorationModule):
 
     def _set_predicted(self, value: bool) -> None:
         self.predicted.fill_(value)
-        self.__dict__["_predicted_known"] = (self.predicted, self.predicted._version, value)
+        if torch.compiler.is_compiling():  # a compiled step always predicts in act and corrects in observe
+            self._predicted_known = (None, None, value)
+        else:
+            self._predicted_known = (self.predicted, self.predicted._version, value)
 
     def _was_predicted(self) -> bool | None:
         """The ``predicted`` buffer as this process last wrote it, or None if it was loaded or moved since."""
-        buf, version, value = self.__dict__.get("_predicted_known", (None, None, None))
+        buf, version, value = getattr(self, "_predicted_known", (None, None, None))
+        if torch.compiler.is_compiling():
+            return value
         return value if buf is self.predicted and version == self.predicted._version else None
 
     @torch.no_grad()

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, derived
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, draw
 from torchparam.spaces import ParamActionSpace
 
 READINGS = ("integrated", "direct")
@@ -186,8 +186,8 @@ class MetaExplorer(ExplorationModule):
         """Renew the held perturbations that are due (only when ``noise > 0``), then sample."""
         if self.noisy:
             due = self.noise_age >= self.noise_hold
-            draw = torch.randn(self.m.shape, generator=generator, device=self.m.device, dtype=self.m.dtype)
-            self.perturbation = torch.where(due, self.noise * draw, self.perturbation)
+            normal = draw("normal", self.m.shape, generator, device=self.m.device, dtype=self.m.dtype)
+            self.perturbation = torch.where(due, self.noise * normal, self.perturbation)
             self.noise_age = torch.where(due, torch.zeros_like(self.noise_age), self.noise_age) + 1
         return super().act(obs, q, theta, space, generator)
 

@@ -213,6 +213,10 @@ class KalmanTD(nn.Module):
         Whether any factorisation failed is read on the host: the filter's one synchronisation per update.
         """
         L, info = torch.linalg.cholesky_ex(self.cov)
+        if torch.compiler.is_compiling():  # no host synchronisation in a compiled step: failed runs turn NaN,
+            if self.on_failure == "repair":  # which the loop's finite guard reports
+                raise FloatingPointError("KalmanTD: on_failure='repair' cannot run in a compiled step")
+            return torch.where((info == 0)[:, None, None], L, torch.full_like(L, math.nan))
         if not bool(info.any()):
             return L
         bad = info != 0

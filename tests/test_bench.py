@@ -1,0 +1,144 @@
+"""The benchmark runs end to end, and the modes it measures keep their promises (timings are never asserted)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
+from torchparam.loop import run_experiment
+from torchparam.recorder import Recorder
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = {"explorer", "runs", "steps", "device", "agent_steps_per_s", "peak_rss_mb"}
+
+
+def bench(*args):
+    return subprocess.run([sys.executable, "-m", "torchparam.bench", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_bench_prints_a_table_and_writes_a_record_per_row(tmp_path):
+    out = tmp_path / "bench.json"
+    res = bench("--quick", "--runs", "1,10", "--explorers", "fixed", "--steps", "30", "--rounds", "2",
+                "--json", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "agent-steps/s" in res.stdout and "reference" in res.stdout
+    records = json.loads(out.read_text())
+    assert [(r["explorer"], r["runs"]) for r in records] == [("reference", 1), ("fixed", 1), ("fixed", 10)]
+    for rec in records:
+        assert FIELDS <= set(rec) and rec["device"] == "cpu"
+        assert rec["agent_steps_per_s"] > 0 and rec["peak_rss_mb"] > 0
+    one_run = records[1]  # measured side by side with the reference, in one process
+    assert one_run["reference_agent_steps_per_s"] > 0 and one_run["speedup_vs_reference"] > 0
+
+
+def test_bench_measures_the_mean_metrics_mode(tmp_path):
+    out = tmp_path / "bench.json"
+    res = bench("--no-reference", "--runs", "10", "--explorers", "kalman", "--steps", "30", "--rounds", "1",
+                "--metrics", "mean", "--json", str(out))
+    assert res.returncode == 0, res.stderr
+    (rec,) = json.loads(out.read_text())
+    assert rec["explorer"] == "kalman" and rec["metrics"] == "mean" and rec["agent_steps_per_s"] > 0
+
+
+def test_bench_refuses_cuda_without_a_gpu():
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present")
+    res = bench("--device", "cuda", "--quick")
+    assert res.returncode == 2 and "sees no CUDA device" in res.stderr
+
+
+def run(tmp_path, name, *overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["runs=7", "steps=300", "seed=4", "figure=false", "checkpoint=false",
+                                           "env.switch_period=100", *overrides])
+    return run_experiment(cfg, tmp_path / name), tmp_path / name
+
+
+@pytest.mark.parametrize("explorer", ["fixed", "meta", "kalman"])
+def test_mean_metrics_keep_the_summary_of_all_metrics(tmp_path, explorer):
+    full, _ = run(tmp_path, "all", f"explorer={explorer}")
+    mean, out = run(tmp_path, "mean", f"explorer={explorer}", "metrics.keep=mean")
+    assert mean["runs"] == full["runs"] == 7
+    assert mean["mean_engagement"] == pytest.approx(full["mean_engagement"], rel=1e-6)
+    assert mean["sd_engagement_over_runs"] == pytest.approx(full["sd_engagement_over_runs"], rel=1e-5, abs=1e-6)
+    assert len(mean["phases"]) == len(full["phases"]) == 3
+    for a, b in zip(mean["phases"], full["phases"]):
+        assert (a["start"], a["stop"]) == (b["start"], b["stop"])
+        assert a["mean_engagement"] == pytest.approx(b["mean_engagement"], rel=1e-6)
+        assert a["sd_engagement_over_runs"] == pytest.approx(b["sd_engagement_over_runs"], rel=1e-5, abs=1e-6)
+    d, e = np.load(out / "metrics.npz"), np.load(tmp_path / "all" / "metrics.npz")
+    assert d["engagement"].shape == (1, 300) and d["theta"].shape == (1, 300, 6)
+    assert np.allclose(d["engagement"][0], e["engagement"].mean(0), atol=1e-5)
+    q50 = np.quantile(e["engagement"], 0.5, axis=0)
+    assert np.allclose(d["engagement_q50"][0], q50, atol=1e-5)
+
+
+def test_recorder_writes_chunks_that_read_back_in_run_major_layout():
+    rec = Recorder(runs=3, steps=10, chunk=4)
+    for t in range(7):
+        rec.record(t, {"x": torch.full((3,), float(t)), "v": torch.arange(6.0).view(3, 2) + t})
+        rec.record_shared(t, {"s": t * 0.5})
+    arrays = rec.arrays(7)
+    assert arrays["x"].shape == (3, 7) and arrays["v"].shape == (3, 7, 2) and arrays["s"].shape == (7,)
+    assert arrays["x"][2].tolist() == list(range(7)) and arrays["v"][1, 3].tolist() == [5.0, 6.0]
+    assert rec.buffers["x"].shape == (3, 10) and torch.isnan(rec.buffers["x"][:, 7:]).all()
+
+
+def test_recorder_refuses_a_value_written_in_place_before_it_was_saved():
+    rec = Recorder(runs=2, steps=10, chunk=8)
+    value = torch.zeros(2)
+    rec.record(0, {"x": value})
+    value.add_(1.0)  # the recorder keeps references until its chunk is written
+    with pytest.raises(RuntimeError, match="'x' of step 0 was written in place"):
+        rec.flush()
+
+
+def test_recorder_finds_the_first_non_finite_value_by_step_then_order_then_run():
+    rec = Recorder(runs=3, steps=10, chunk=16)
+    rec.watch = ("a", "b")
+    for t in range(6):
+        a, b = torch.zeros(3), torch.zeros(3, 2)
+        if t == 4:
+            a[2] = float("nan")
+            b[1, 0] = float("inf")
+        rec.record(t, {"a": a, "b": b})
+    rec.flush()
+    assert tuple(rec.non_finite) == ("a", 2, 4)
+
+
+def build(*overrides):
+    from torchparam.loop import build_experiment
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["runs=3", "steps=40", "seed=2", *overrides])
+    return build_experiment(cfg)
+
+
+def test_compile_must_divide_the_steps_at_which_the_loop_writes():
+    from torchparam.config import ConfigError
+
+    with pytest.raises(ConfigError, match="compile=16 must divide flush_every=1000"):
+        build("compile=16")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("explorer", ["fixed", "kalman"])
+def test_compiled_steps_draw_like_eager_steps_and_agree_with_them(explorer):
+    eager, compiled = build(f"explorer={explorer}"), build(f"explorer={explorer}", "compile=8")
+    while eager.t < 40:
+        eager.step()
+    while compiled.t < 40:
+        compiled.step()
+    a, b = eager.recorder.arrays(), compiled.recorder.arrays()
+    assert sorted(a) == sorted(b)
+    assert np.array_equal(a["action"], b["action"])  # the same random numbers, in the same order
+    assert torch.equal(eager.generator.get_state(), compiled.generator.get_state())
+    for key in ("engagement", "theta", "q", "value", "prob"):
+        assert np.allclose(a[key], b[key], rtol=1e-4, atol=1e-4), key  # fused arithmetic: the last bits differ

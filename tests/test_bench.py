@@ -142,3 +142,26 @@ def test_compiled_steps_draw_like_eager_steps_and_agree_with_them(explorer):
     assert torch.equal(eager.generator.get_state(), compiled.generator.get_state())
     for key in ("engagement", "theta", "q", "value", "prob"):
         assert np.allclose(a[key], b[key], rtol=1e-4, atol=1e-4), key  # fused arithmetic: the last bits differ
+
+
+def cli(*overrides):
+    return subprocess.run([sys.executable, "-m", "torchparam.run", *overrides], cwd=ROOT, capture_output=True,
+                          text=True, timeout=600)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is present")
+def test_cli_refuses_cuda_without_a_gpu_naming_the_key(tmp_path):
+    res = cli("device=cuda", "steps=5", f"hydra.run.dir={tmp_path}")
+    assert res.returncode != 0 and "Traceback" not in res.stderr
+    assert "device='cuda' was asked for, but this torch build sees no CUDA device" in res.stderr
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("explorer", ["fixed", "meta", "kalman"])
+def test_cli_runs_end_to_end_on_cuda(tmp_path, explorer):
+    res = cli("device=cuda", f"explorer={explorer}", "runs=16", "steps=200", "env.switch_period=100",
+              f"hydra.run.dir={tmp_path}")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["runs"] == 16 and 0.0 <= summary["mean_engagement"] <= 10.0
+    assert np.load(tmp_path / "metrics.npz")["engagement"].shape == (16, 200)

@@ -74,7 +74,8 @@ def sample_categorical(logits: Tensor, generator: torch.Generator | None) -> tup
     exactly what ``torch.multinomial(probs, 1)`` computes, with the same draws from the generator, but
     without its validity checks, which synchronise with the device three times per call. For many
     runs the softmax runs over the leading axis of ``logits.T`` (several times faster for a few
-    actions; the probabilities may differ from the last-axis kernel's in the last bit).
+    actions; the probabilities may differ from the last-axis kernel's in the last bit). The argmax
+    then runs over a contiguous copy of the ratios: the same actions, 4 to 5 times faster.
 
     Returns:
         ``(action [R] long, probs [R, K])``.
@@ -84,7 +85,8 @@ def sample_categorical(logits: Tensor, generator: torch.Generator | None) -> tup
     else:
         probs = torch.softmax(logits, dim=-1)
     noise = draw("exponential", probs.shape, generator, dtype=probs.dtype, device=probs.device)
-    return probs.detach().div(noise).argmax(-1), probs
+    # the ratio takes the transposed layout of probs; argmax over a strided last axis is 4-5x slower
+    return probs.detach().div(noise).contiguous().argmax(-1), probs
 
 
 class Draw(NamedTuple):

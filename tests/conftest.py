@@ -25,3 +25,13 @@ class IdentityTask(TensorEnv):
         no = torch.zeros(self.runs, dtype=torch.bool)
         obs = torch.ones(self.runs, 1)
         return StepResult(obs, hit.float(), no, no, obs, {})
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _ieee_subnormals():
+    """build_experiment sets flush_denormal process-wide; leave every test as IEEE arithmetic found it."""
+    yield
+    torch.set_flush_denormal(False)

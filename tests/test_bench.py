@@ -165,3 +165,35 @@ def test_cli_runs_end_to_end_on_cuda(tmp_path, explorer):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["runs"] == 16 and 0.0 <= summary["mean_engagement"] <= 10.0
     assert np.load(tmp_path / "metrics.npz")["engagement"].shape == (16, 200)
+
+
+@pytest.mark.parametrize("flush", [True, False])
+def test_flush_denormal_is_set_by_the_config(flush):
+    build(f"flush_denormal={str(flush).lower()}")
+    subnormal = torch.tensor([1e-39])
+    assert (subnormal * 1.0).item() == (0.0 if flush else pytest.approx(1e-39, rel=1e-3))
+
+
+def test_flushing_subnormals_changes_no_action_of_a_meta_run():
+    arrays = []
+    for flush in ("true", "false"):
+        exp = build("explorer=meta", "runs=64", "steps=400", f"flush_denormal={flush}")
+        while exp.t < exp.steps:
+            exp.step()
+        arrays.append(exp.recorder.arrays())
+    a, b = arrays
+    def subnormals(p):
+        return int(((p > 0) & (p < np.finfo(np.float32).tiny)).sum())
+
+    assert subnormals(b["prob"]) > 1000 > 100 * subnormals(a["prob"])  # kept / flushed (exp's bit tricks leave a few)
+    assert np.array_equal(a["action"], b["action"])
+    for key in ("engagement", "theta", "q", "value", "sigma", "beta"):
+        assert np.allclose(a[key], b[key], rtol=0, atol=1e-30), key
+
+
+def test_stepping_past_the_last_step_says_so():
+    exp = build("steps=2")
+    exp.step()
+    exp.step()
+    with pytest.raises(RuntimeError, match="all 2 steps are done"):
+        exp.step()

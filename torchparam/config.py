@@ -239,6 +239,7 @@ class RunConfig:
     check_finite: bool = True
     threads: int = 1
     compile: int = 0
+    flush_denormal: bool = True
     metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig())
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 

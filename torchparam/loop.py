@@ -78,6 +78,9 @@ class Experiment:
 
         Entry t of the records describes step t.
         """
+        if self.t >= self.steps:
+            raise RuntimeError(f"Experiment.step: all {self.steps} steps are done (the recorder holds no more); "
+                               "build the experiment with more steps, or resume it with a larger `steps`")
         if self._compiled is not None and self.t % self.compile == 0 and self.t + self.compile <= self.steps:
             self._step_compiled()
         else:
@@ -196,6 +199,9 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     check_run_config(cfg)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))  # tiny ops: one thread beats a pool that must wake up
+    # Softmax probabilities of confident runs fall below 1.2e-38 (a quarter of them for meta at
+    # R=1000) and subnormal arithmetic is slow on x86; flushing changes no action (docs/PERFORMANCE.md)
+    torch.set_flush_denormal(bool(cfg.flush_denormal))
     device = torch.device(cfg.device)
     generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
     grid = {f"{group}.{key}": values for group, keys in to_container(cfg.sweep).items() for key, values in keys.items()}

@@ -197,3 +197,22 @@ def test_stepping_past_the_last_step_says_so():
     exp.step()
     with pytest.raises(RuntimeError, match="all 2 steps are done"):
         exp.step()
+
+
+def test_metrics_drop_keeps_the_summary_and_skips_the_figure(tmp_path):
+    dropped = ["theta", "prob", "q", "ktd_q", "ktd_cov_diag", "ktd_sigma"]
+    full, _ = run(tmp_path, "all", "explorer=kalman", "figure=true")
+    slim, out = run(tmp_path, "slim", "explorer=kalman", "figure=true", f"metrics.drop=[{','.join(dropped)}]")
+    assert slim == full
+    kept = np.load(out / "metrics.npz").files
+    assert not set(dropped) & set(kept) and {"engagement", "reward", "action", "sigma"} <= set(kept)
+    assert (tmp_path / "all" / "figures" / "run.png").is_file() and not (out / "figures" / "run.png").exists()
+
+
+@pytest.mark.parametrize("drop, message", [
+    ("[thetaa]", "metrics.drop: ['thetaa'] are not among the per-run quantities of this run: ['action', "),
+    ("[reward]", "metrics.drop cannot drop ['reward']: the summary is computed from them"),
+])
+def test_metrics_drop_refuses_unknown_and_needed_names(tmp_path, drop, message):
+    res = cli(f"metrics.drop={drop}", "steps=5", f"hydra.run.dir={tmp_path}")
+    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr

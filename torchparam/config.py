@@ -217,6 +217,7 @@ class MetricsConfig:
     keep: str = "all"
     quantiles: List[float] = field(default_factory=lambda: [0.1, 0.5, 0.9])
     quantiles_of: List[str] = field(default_factory=lambda: ["engagement", "reward", "episode_return"])
+    drop: List[str] = field(default_factory=list)
 
 
 @dataclass

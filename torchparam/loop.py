@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import signal
 import sys
 import traceback
@@ -214,7 +215,7 @@ def build_experiment(cfg: DictConfig) -> Experiment:
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
     recorder = Recorder(runs, int(cfg.steps), keep=cfg.metrics.keep, quantiles=list(cfg.metrics.quantiles),
-                        quantiles_of=list(cfg.metrics.quantiles_of))
+                        quantiles_of=list(cfg.metrics.quantiles_of), drop=list(cfg.metrics.drop))
     exp = Experiment(env, agent, explorer, int(cfg.steps), generator, recorder=recorder, compile=int(cfg.compile))
     exp.check_finite = bool(cfg.check_finite)
     exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
@@ -387,7 +388,10 @@ def write_artifacts(exp: Experiment, cfg: DictConfig, out_dir: Path, dashboard: 
         metric = summary.get("metric", "engagement")
         if status == "ok" and f"mean_{metric}" in summary:  # finished runs only: interrupted ones log at their resume
             dashboard.add_hparams(run_hparams(to_container(cfg)), {f"summary/mean_{metric}": summary[f"mean_{metric}"]})
-        if cfg.figure and exp.t > 0:
+        missing = [k for k in plots.RUN_FIGURE_NEEDS if k not in arrays]
+        if cfg.figure and exp.t > 0 and missing:
+            logging.getLogger("torchparam").warning("figure skipped: metrics.drop removed %s", missing)
+        elif cfg.figure and exp.t > 0:
             fig = plots.run_figure(arrays, title=f"{cfg.explorer._target_.rsplit('.', 1)[-1]}, {exp.env.runs} runs")
             dashboard.add_figure("figures/run", fig)
             plots.save(fig, out_dir / "figures" / "run.png")

@@ -25,6 +25,10 @@ def _mark_switches(ax, switches: Sequence[int]) -> None:
         ax.axvline(s, color="0.6", lw=0.8, ls="--", zorder=0)
 
 
+#: The per-run quantities :func:`run_figure` draws (besides engagement or reward).
+RUN_FIGURE_NEEDS = ("action", "param", "theta", "prob", "beta", "sigma")
+
+
 def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
     """A Figure-1-style picture of one run: engagement, parameters, action choice, exploration.
 

@@ -11,6 +11,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchparam.config import ConfigError
+
+#: Quantities the summary is computed from: ``metrics.drop`` may not drop them.
+NEEDED = ("reward", "engagement", "episode_return", "episode_length")
+
 KEEPS = ("all", "mean")
 #: the per-run quantities whose quantiles over runs ``keep="mean"`` keeps by default (each costs a sort per step)
 QUANTILES_OF = ("engagement", "reward", "episode_return")
@@ -57,10 +62,17 @@ class Recorder:
         quantiles_of: the quantities whose quantiles are kept.
         chunk: steps held before they are written (default: 64 for small R, fewer for large R,
             so that pending steps stay within about 2**16 values per quantity).
+        drop: per-run quantities not to keep at all (``metrics.drop``; for memory with many runs). A
+            name that the run does not record, or one the summary needs (:data:`NEEDED`), is refused
+            at the first step. Dropped quantities are not seen by the finite guard.
     """
 
     def __init__(self, runs: int, steps: int, keep: str = "all", quantiles: Sequence[float] = (0.1, 0.5, 0.9),
-                 quantiles_of: Sequence[str] = QUANTILES_OF, chunk: int | None = None):
+                 quantiles_of: Sequence[str] = QUANTILES_OF, chunk: int | None = None, drop: Sequence[str] = ()):
+        needed = sorted(set(drop) & set(NEEDED))
+        if needed:
+            raise ConfigError(f"metrics.drop cannot drop {needed}: the summary is computed from them")
+        self.drop = frozenset(drop)
         if keep not in KEEPS:
             raise ValueError(f"metrics.keep must be one of {list(KEEPS)}, got {keep!r}")
         quantiles = [float(q) for q in quantiles]
@@ -85,6 +97,8 @@ class Recorder:
 
     def record(self, t: int, values: dict[str, Tensor]) -> None:
         """Keep step t of every named per-run value (leading dimension R); written within ``chunk`` steps."""
+        if self.drop:
+            values = self._without_dropped(values)
         if self._pending and (t != self._t0 + len(self._pending) or values.keys() != self._pending[0].keys()):
             self.flush()
         if not self._pending:
@@ -128,6 +142,8 @@ class Recorder:
     def record_chunk(self, t0: int, chunks: dict[str, Tensor]) -> None:
         """Write steps ``[t0, t0 + n)`` of every named per-run value at once, each stacked ``[n, R, ...]``."""
         self.flush()
+        if self.drop:
+            chunks = self._without_dropped(chunks)
         n = len(next(iter(chunks.values())))
         written = {}
         for name, chunk in chunks.items():
@@ -135,6 +151,13 @@ class Recorder:
                 self._allocate(name, chunk[0], per_run=True)
             written[name] = chunk if self.keep == "mean" else self.data[name][t0:t0 + n].copy_(chunk)
         self._commit(t0, n, written)
+
+    def _without_dropped(self, values: dict[str, Tensor]) -> dict[str, Tensor]:
+        if not self.data and not self._pending:  # the first step: every dropped name must be a recorded one
+            unknown = sorted(self.drop - set(values))
+            if unknown:
+                raise ConfigError(f"metrics.drop: {unknown} are not among the per-run quantities of this run: {sorted(values)}")
+        return {k: v for k, v in values.items() if k not in self.drop}
 
     def _commit(self, t0: int, n: int, chunks: dict[str, Tensor]) -> None:
         """Look for non-finite values among the watched chunks, then reduce them (keep="mean")."""

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 
@@ -57,3 +59,17 @@ def test_shape_errors_name_the_argument():
 def test_one_hot_coefficient_places_value_at_index():
     out = F.one_hot_coefficient(torch.tensor([2, 0]), torch.tensor([1.5, -1.0]), 3)
     assert out.tolist() == [[0.0, 0.0, 1.5], [-1.0, 0.0, 0.0]]
+
+
+@pytest.mark.parametrize("shape", [(683, 6), (10000, 6), (5000,)])
+@pytest.mark.parametrize("seed", [0, 7])
+def test_fast_exponential_draws_the_numbers_of_exponential_and_leaves_the_same_state(shape, seed):
+    from torchparam.functional import FAST_EXPONENTIAL_MIN, exponential
+
+    assert math.prod(shape) >= FAST_EXPONENTIAL_MIN  # the vectorised path
+    g1, g2 = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
+    for _ in range(3):
+        assert torch.equal(exponential(shape, g1), torch.empty(shape).exponential_(generator=g2))
+    assert torch.equal(g1.get_state(), g2.get_state())
+    small = exponential((2, 3), g1, dtype=torch.float64)  # float64 and small draws: exponential_ itself
+    assert torch.equal(small, torch.empty(2, 3, dtype=torch.float64).exponential_(generator=g2))

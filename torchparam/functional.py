@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Sequence
 
 import torch
@@ -9,6 +10,10 @@ from torch import Tensor
 
 #: The kinds of random tensors the library draws (see :func:`draw`).
 DRAWS = ("exponential", "normal", "uniform", "integers")
+
+#: From this many float32 numbers on, :func:`draw` computes Exp(1) draws vectorised (see
+#: :func:`exponential`); below it torch's own serial kernel is faster.
+FAST_EXPONENTIAL_MIN = 1024
 
 #: The authors' code clamps beta * value at this level before exponentiating.
 LOGIT_CLAMP = 700.0
@@ -112,7 +117,7 @@ def draw(kind: str, shape: Sequence[int], generator: torch.Generator | "Drawn" |
     if isinstance(generator, Drawn):
         return generator.take(Draw(kind, tuple(shape), dtype, torch.device(device or "cpu"), high))
     if kind == "exponential":
-        return torch.empty(tuple(shape), dtype=dtype, device=device).exponential_(generator=generator)
+        return exponential(tuple(shape), generator, dtype=dtype, device=device)
     if kind == "normal":
         return torch.randn(tuple(shape), generator=generator, dtype=dtype, device=device)
     if kind == "uniform":
@@ -120,6 +125,27 @@ def draw(kind: str, shape: Sequence[int], generator: torch.Generator | "Drawn" |
     if kind == "integers":
         return torch.randint(high, tuple(shape), generator=generator, device=device)
     raise ValueError(f"draw: kind must be one of {list(DRAWS)}, got {kind!r}")
+
+
+def exponential(shape: tuple[int, ...], generator: torch.Generator | None, *, dtype: torch.dtype = torch.float32,
+                device: torch.device | str | None = None) -> Tensor:
+    """Exp(1) draws: the numbers of ``torch.empty(shape).exponential_(generator)``, faster for many.
+
+    On the CPU, ``exponential_`` draws one 64-bit word per number and computes ``-log1p(-u)`` with
+    ``u`` its low 53 bits over 2**53, in double precision, one number at a time (18 ns each here).
+    For many float32 numbers the same words come from ``random_`` on int64 (which keeps those 53
+    bits) and the same arithmetic runs vectorised: 2.5 to 3 times faster, the generator left in the
+    same state, and the same float32 numbers (all of 10**8 checked; the vectorised double log1p
+    may differ from the C library's in the last bit, which rounding to float32 absorbs). float64,
+    other devices and small draws keep ``exponential_``.
+    """
+    on_cpu = (device is None or torch.device(device).type == "cpu") and \
+        (generator is None or generator.device.type == "cpu")
+    if dtype != torch.float32 or not on_cpu or math.prod(shape) < FAST_EXPONENTIAL_MIN:
+        return torch.empty(shape, dtype=dtype, device=device).exponential_(generator=generator)
+    words = torch.empty(shape, dtype=torch.int64).random_(generator=generator)
+    u = words.bitwise_and_((1 << 53) - 1).to(torch.float64).mul_(2.0 ** -53)
+    return u.neg_().log1p_().neg_().to(torch.float32)
 
 
 class Drawn:

@@ -53,6 +53,29 @@ def width_shift(sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
     return torch.log(sigma_max / sigma_zero - 1.0)
 
 
+#: The meta-learning hyper-parameters held per run: name -> (test, what the test asks).
+PER_RUN_CHECKS = {
+    "tau1": (lambda x: x > 0, "> 0"), "tau2": (lambda x: x > 0, "> 0"), "mu": (lambda x: x >= 0, ">= 0"),
+    "b0": (lambda x: True, "a finite number"), "slope": (lambda x: x >= 0, ">= 0"), "g": (lambda x: x >= 0, ">= 0"),
+    "sigma_max": (lambda x: x > 0, "> 0"), "sigma_zero": (lambda x: x > 0, "> 0"), "noise": (lambda x: x >= 0, ">= 0"),
+}
+
+
+def check_readings(reading: str, long_average: str) -> None:
+    """The two mode switches shared by the meta explorers."""
+    if reading not in READINGS:
+        raise ValueError(f"explorer.reading must be one of {list(READINGS)}, got {reading!r}")
+    if long_average not in LONG_AVERAGES:
+        raise ValueError(f"explorer.long_average must be one of {list(LONG_AVERAGES)}, got {long_average!r}")
+
+
+def register_per_run(module: torch.nn.Module, runs: int, **values) -> None:
+    """Check each hyper-parameter (:data:`PER_RUN_CHECKS`) and register it as an ``[R]`` buffer, in order."""
+    for name, value in values.items():
+        check, expected = PER_RUN_CHECKS[name]
+        module.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+
+
 class MetaExplorer(ExplorationModule):
     """Active exploration by meta-learning the inverse temperature beta and the width sigma.
 
@@ -129,23 +152,13 @@ class MetaExplorer(ExplorationModule):
                  long_average: str = "r_bar", noise: float = 0.0, noise_hold: int = 100,
                  clamp: float | None = LOGIT_CLAMP):
         super().__init__()
-        if reading not in READINGS:
-            raise ValueError(f"explorer.reading must be one of {list(READINGS)}, got {reading!r}")
-        if long_average not in LONG_AVERAGES:
-            raise ValueError(f"explorer.long_average must be one of {list(LONG_AVERAGES)}, got {long_average!r}")
+        check_readings(reading, long_average)
         if not isinstance(noise_hold, int) or isinstance(noise_hold, bool) or noise_hold < 1:
             raise ValueError(f"explorer.noise_hold must be an integer >= 1, got {noise_hold!r}")
         if not math.isfinite(sigma_max) or not 0 < sigma_zero <= sigma_max:
             raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
-        checks = {
-            "tau1": (tau1, lambda x: x > 0, "> 0"), "tau2": (tau2, lambda x: x > 0, "> 0"),
-            "mu": (mu, lambda x: x >= 0, ">= 0"), "b0": (b0, lambda x: True, "a finite number"),
-            "slope": (slope, lambda x: x >= 0, ">= 0"), "g": (g, lambda x: x >= 0, ">= 0"),
-            "sigma_max": (sigma_max, lambda x: x > 0, "> 0"), "sigma_zero": (sigma_zero, lambda x: x > 0, "> 0"),
-            "noise": (noise, lambda x: x >= 0, ">= 0"),
-        }
-        for name, (value, check, expected) in checks.items():
-            self.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+        register_per_run(self, runs, tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g, sigma_max=sigma_max,
+                         sigma_zero=sigma_zero, noise=noise)
         self.register_buffer("noise_hold", torch.full((runs,), float(noise_hold)))
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))

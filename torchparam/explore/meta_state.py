@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.config import ConfigError
 from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition
-from torchparam.explore.meta import LONG_AVERAGES, READINGS, _per_run, sigmoid_width
+from torchparam.explore.meta import check_readings, register_per_run, sigmoid_width
 from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
 from torchparam.spaces import ParamActionSpace
 
@@ -108,10 +108,7 @@ class MetaStateExplorer(ExplorationModule):
         if isinstance(resolution, bool) or not isinstance(resolution, (int, float)) or not math.isfinite(resolution) \
                 or not resolution > 0:
             raise ValueError(f"explorer.resolution must be a finite number > 0, got {resolution!r}")
-        if reading not in READINGS:
-            raise ValueError(f"explorer.reading must be one of {list(READINGS)}, got {reading!r}")
-        if long_average not in LONG_AVERAGES:
-            raise ValueError(f"explorer.long_average must be one of {list(LONG_AVERAGES)}, got {long_average!r}")
+        check_readings(reading, long_average)
         if clamp is not None and (isinstance(clamp, bool) or not isinstance(clamp, (int, float))
                                   or not math.isfinite(clamp)):
             raise ValueError(f"explorer.clamp must be a finite number or null, got {clamp!r}")
@@ -119,14 +116,8 @@ class MetaStateExplorer(ExplorationModule):
             raise ValueError(f"explorer.sigma_per_action must be true or false, got {sigma_per_action!r}")
         if not (isinstance(sigma_max, (int, float)) and math.isfinite(sigma_max)) or not 0 < sigma_zero <= sigma_max:
             raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
-        checks = {
-            "tau1": (tau1, lambda x: x > 0, "> 0"), "tau2": (tau2, lambda x: x > 0, "> 0"),
-            "mu": (mu, lambda x: x >= 0, ">= 0"), "b0": (b0, lambda x: True, "a finite number"),
-            "slope": (slope, lambda x: x >= 0, ">= 0"), "g": (g, lambda x: x >= 0, ">= 0"),
-            "sigma_max": (sigma_max, lambda x: x > 0, "> 0"), "sigma_zero": (sigma_zero, lambda x: x > 0, "> 0"),
-        }
-        for name, (value, check, expected) in checks.items():
-            self.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+        register_per_run(self, runs, tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g, sigma_max=sigma_max,
+                         sigma_zero=sigma_zero)
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
         for name in ("r_short", "r_long", "m"):  # per state: beta(s)

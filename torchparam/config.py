@@ -10,6 +10,10 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
+from torchparam.errors import ConfigError
+
+__all__ = ["ConfigError", "build", "check_run_config", "register_configs", "to_container"]
+
 
 @dataclass
 class EngagementEnvConfig:
@@ -282,10 +286,6 @@ def build(node: DictConfig, **kwargs: Any) -> Any:
         if isinstance(cause, ValueError):  # a constructor's own check: pass its message on as is
             raise ConfigError(str(cause)) from cause
         raise
-
-
-class ConfigError(ValueError):
-    """A configuration value that cannot work; the message names the key, what was expected and what came."""
 
 
 def check_run_config(cfg: DictConfig) -> None:

@@ -57,6 +57,7 @@ class RunMeans(NamedTuple):
     per_phase: list[np.ndarray]  # [R] mean over each phase
     phase_mean: list[float]  # mean over all runs and steps of each phase
     finite: int  # number of finite entries (for example episodes that ended)
+    phase_count: tuple[int, ...] = ()  # entries behind each phase_mean (to pool jobs, see :func:`pool`)
 
 
 def per_run_means(arrays: Mapping[str, np.ndarray], key: str, bounds: Sequence[int], nan: bool = False) -> RunMeans:
@@ -81,18 +82,20 @@ def per_run_means(arrays: Mapping[str, np.ndarray], key: str, bounds: Sequence[i
         values = arrays[key]
         phases = [values[:, a:b] for a, b in zip(bounds[:-1], bounds[1:])]
         return RunMeans(mean(values, axis=1), [mean(p, axis=1) for p in phases], [float(mean(p)) for p in phases],
-                        int(np.isfinite(values).sum()))
+                        int(np.isfinite(values).sum()),
+                        tuple(int(np.isfinite(p).sum() if nan else p.size) for p in phases))
     starts = arrays["segment_start"]
     sums = arrays[f"{key}_segment_sum"].reshape(len(starts), -1)
     counts = arrays[f"{key}_segment_count"].reshape(len(starts), -1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        per_phase, overall = [], []
+        per_phase, overall, phase_count = [], [], []
         for a, b in zip(bounds[:-1], bounds[1:]):
             inside = (starts >= a) & (starts < b)
             s, c = sums[inside].sum(0), counts[inside].sum(0)
             per_phase.append(s / c)
             overall.append(float(s.sum() / c.sum()) if c.sum() else math.nan)
-        return RunMeans(sums.sum(0) / counts.sum(0), per_phase, overall, int(counts.sum()))
+            phase_count.append(int(c.sum()))
+        return RunMeans(sums.sum(0) / counts.sum(0), per_phase, overall, int(counts.sum()), tuple(phase_count))
 
 
 def run_count(arrays: Mapping[str, np.ndarray], key: str) -> int:
@@ -112,6 +115,69 @@ def phase_bounds(arrays: Mapping[str, np.ndarray], steps_done: int) -> list[int]
     if "optimal_action" in arrays:
         return [0, *switch_steps(arrays["optimal_action"], arrays["optimal_param"]), steps_done]
     return [0, steps_done]
+
+
+def pool(parts: Sequence[RunMeans]) -> RunMeans:
+    """The runs of several jobs (with the same phases) as one population: per-run means joined, phase means weighted.
+
+    >>> a = per_run_means({"reward": np.array([[1.0, 3.0]])}, "reward", [0, 2])
+    >>> b = per_run_means({"reward": np.array([[2.0, 2.0], [4.0, 4.0]])}, "reward", [0, 2])
+    >>> joined = pool([a, b])
+    >>> joined.per_run.tolist(), joined.phase_mean
+    ([2.0, 2.0, 4.0], [2.6666666666666665])
+    """
+    if len(parts) == 1:
+        return parts[0]
+    counts = np.array([part.phase_count for part in parts], dtype=np.float64)  # [jobs, phases]
+    means = np.array([part.phase_mean for part in parts], dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        weighted = (np.where(counts > 0, means, 0.0) * counts).sum(0) / counts.sum(0)
+    return RunMeans(np.concatenate([part.per_run for part in parts]),
+                    [np.concatenate(phase) for phase in zip(*(part.per_phase for part in parts))],
+                    [float(w) for w in weighted], sum(part.finite for part in parts),
+                    tuple(int(c) for c in counts.sum(0)))
+
+
+def ignores_nan(key: str) -> bool:
+    """Whether ``key``'s NaN entries are gaps, not failures: episode returns are NaN between episode ends."""
+    return key == "episode_return"
+
+
+def headline_means(arrays: Mapping[str, np.ndarray], steps_done: int) -> tuple[str, list[int], RunMeans]:
+    """The headline metric, the phase bounds and the per-run means of a run's arrays (either keep mode).
+
+    Runs without a finished episode stay NaN without a warning.
+    """
+    key = headline_metric(arrays)
+    bounds = phase_bounds(arrays, steps_done)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return key, bounds, per_run_means(arrays, key, bounds, nan=ignores_nan(key))
+
+
+def mean_sd(per_run: np.ndarray) -> tuple[float, float]:
+    """The mean of per-run means and their sd over runs (numpy's, ddof=0), NaN runs left out.
+
+    >>> mean_sd(np.array([1.0, 3.0, np.nan]))
+    (2.0, 1.0)
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(np.nanmean(per_run)), float(np.nanstd(per_run))
+
+
+def phase_rows(means: RunMeans, bounds: Sequence[int], optimal_action: np.ndarray,
+               optimal_param: np.ndarray) -> list[dict[str, Any]]:
+    """One row per schedule phase: its span, optimal tuple, mean over runs and steps, and sd of the per-run means.
+
+    Returns:
+        ``[{"start", "stop", "action", "param", "mean", "sd_over_runs"}, ...]``.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return [{"start": a, "stop": b, "action": f"a{int(optimal_action[a]) + 1}", "param": float(optimal_param[a]),
+                 "mean": mean, "sd_over_runs": float(phase.std())}
+                for a, b, phase, mean in zip(bounds[:-1], bounds[1:], means.per_phase, means.phase_mean)]
 
 
 def summarize(arrays: Mapping[str, np.ndarray], steps_done: int, runs: int) -> dict[str, Any]:
@@ -138,20 +204,18 @@ def summarize(arrays: Mapping[str, np.ndarray], steps_done: int, runs: int) -> d
         return {"runs": int(runs), "steps_done": steps_done, "metric": key}
     values = arrays[key]  # [R, T], or [1, T] (the mean over runs) with metrics.keep=mean
     out: dict[str, Any] = {"runs": run_count(arrays, key), "steps_done": steps_done, "metric": key}
-    bounds = phase_bounds(arrays, steps_done)
-    with warnings.catch_warnings():  # runs without a finished episode stay NaN quietly
-        warnings.simplefilter("ignore", RuntimeWarning)
-        means = per_run_means(arrays, key, bounds, nan=key == "episode_return")
-        per_run = means.per_run
-        out[f"mean_{key}"] = float(np.nanmean(per_run))
-        out[f"sd_{key}_over_runs"] = float(np.nanstd(per_run))
-        if key == "episode_return":
+    key, bounds, means = headline_means(arrays, steps_done)
+    per_run = means.per_run
+    out[f"mean_{key}"], out[f"sd_{key}_over_runs"] = mean_sd(per_run)
+    if key == "episode_return":
+        with warnings.catch_warnings():  # no episode ended in the last tenth: NaN, quietly
+            warnings.simplefilter("ignore", RuntimeWarning)
             last = values[:, -max(steps_done // 10, 1):]
             out["episodes"] = means.finite
             out["mean_episode_return_last_tenth"] = float(np.nanmean(last))
-            lengths = arrays.get("episode_length")
-            if lengths is not None and (lengths > 0).any():
-                out["mean_episode_length"] = float(lengths[lengths > 0].mean())
+        lengths = arrays.get("episode_length")
+        if lengths is not None and (lengths > 0).any():
+            out["mean_episode_length"] = float(lengths[lengths > 0].mean())
     if "context" in arrays and "segment_start" not in arrays:  # per-run contexts (not kept by metrics.keep=mean)
         contexts = arrays["context"]
         out["contexts"] = [
@@ -161,12 +225,9 @@ def summarize(arrays: Mapping[str, np.ndarray], steps_done: int, runs: int) -> d
             for c in np.unique(contexts)
         ]
     if "optimal_action" in arrays:
-        out["phases"] = [
-            {"start": a, "stop": b, "action": f"a{int(arrays['optimal_action'][a]) + 1}",
-             "param": float(arrays["optimal_param"][a]),
-             f"mean_{key}": mean, f"sd_{key}_over_runs": float(phase.std())}
-            for a, b, phase, mean in zip(bounds[:-1], bounds[1:], means.per_phase, means.phase_mean)
-        ]
+        rename = {"mean": f"mean_{key}", "sd_over_runs": f"sd_{key}_over_runs"}
+        out["phases"] = [{rename.get(k, k): v for k, v in row.items()}
+                         for row in phase_rows(means, bounds, arrays["optimal_action"], arrays["optimal_param"])]
     sweep_keys = [k for k in arrays if k.startswith("sweep_")]
     if sweep_keys:
         table = np.stack([arrays[k] for k in sweep_keys], 1)

@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+#: matplotlib's ``tab10`` cycle, spelled out so that importing this module needs no matplotlib.
+COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+          "#17becf")
 
-COLORS = plt.get_cmap("tab10").colors
+
+def _pyplot():
+    """``matplotlib.pyplot``, imported when a figure is first drawn (0.3-0.5 s), on Agg unless already set up."""
+    if "matplotlib.pyplot" not in sys.modules:
+        import matplotlib
+
+        matplotlib.use("Agg")  # no display needed; a session that chose its backend keeps it
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def switch_steps(optimal_action: np.ndarray, optimal_param: np.ndarray) -> list[int]:
@@ -45,6 +55,7 @@ def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
     has_schedule = "optimal_action" in arrays
     switches = switch_steps(arrays["optimal_action"], arrays["optimal_param"]) if has_schedule else []
     featured = sorted(set(arrays["optimal_action"].tolist())) if has_schedule else list(range(arrays["prob"].shape[2]))
+    plt = _pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, height_ratios=[1.2, 1.5, 1, 1])
 
     ax = axes[0]
@@ -100,7 +111,7 @@ def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
 
 def comparison_figure(curves: Mapping[str, np.ndarray], switches: Sequence[int] = (), ylabel: str = "engagement"):
     """A Figure-2-style picture: mean +- sd over runs of one ``[R, T]`` curve per model."""
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig, ax = _pyplot().subplots(figsize=(10, 4))
     for i, (name, curve) in enumerate(curves.items()):
         steps = np.arange(curve.shape[1])
         mean, sd = np.nanmean(curve, 0), np.nanstd(curve, 0)
@@ -118,4 +129,4 @@ def save(fig, path: Path) -> None:
     """Save a figure as PNG and release it."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)

@@ -5,8 +5,12 @@ jobs that describe the same model (the same ``env``, ``agent`` and ``explorer`` 
 number of steps; seeds and ``runs`` may differ) are one population: their runs are concatenated along
 the run axis, so 4 jobs of ``runs=250`` with different seeds are one model of 1000 runs. Each model
 gets one line in ``report.png`` (mean +- sd over runs, Figure-2 style), one row in ``report.md``
-(mean engagement per schedule phase and overall, with the sd over runs and the number of runs) and
-an entry in ``report.json``. Failed jobs are named with their reason and never stop the report.
+(the mean of its headline metric per schedule phase and overall, with the sd over runs and the
+number of runs) and an entry in ``report.json``. The statistics and the headline metric (engagement,
+else the episode return, else the reward) are those of each run's ``summary.json``
+(:mod:`torchparam.summary`); tasks with different metrics get a table and a figure each.
+``metrics.keep=mean`` jobs count and spread their runs from the per-run segment sums. Failed jobs
+are named with their reason and never stop the report.
 
 Examples:
     python -m torchparam.run -m explorer=fixed,meta,kalman seed=0,1 hydra.sweep.dir=multirun/fig2
@@ -24,20 +28,36 @@ import os
 import re
 import sys
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import yaml
 
 from torchparam import plots
 from torchparam.hparams import MODEL_GROUPS, flatten
+from torchparam.summary import (
+    HEADLINE,
+    RunMeans,
+    headline_means,
+    headline_metric,
+    ignores_nan,
+    mean_sd,
+    phase_bounds,
+    phase_rows,
+    pool,
+    run_count,
+)
 
 #: overrides that never distinguish models: the run axis and bookkeeping
 POPULATION_KEYS = ("seed", "runs")
 #: metrics.npz arrays ``[R]`` of a grid swept on the run axis (``sweep.explorer.sigma=[...]``)
 GRID_PREFIX = "sweep_"
+#: the metrics.npz arrays the report reads (besides ``sweep_*``): headline metrics, their segment sums, the schedule
+READ_KEYS = (*HEADLINE, *(f"{key}_segment_{kind}" for key in HEADLINE for kind in ("sum", "count")),
+             "segment_start", "optimal_action", "optimal_param")
 BOOKKEEPING_KEYS = ("progress", "flush_every", "figure", "device", "checkpoint", "checkpoint_every", "resume",
                     "check_finite")
 
@@ -58,64 +78,65 @@ class Job:
     summary: dict[str, Any]
     reason: str | None = None          # why the job is not in the report (failed, or unreadable)
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    #: whether ``arrays[metric]`` holds this job's own runs: False for the grid points of a keep=mean job,
+    #: whose ``[1, T]`` mean is over all its points
+    own_curve: bool = True
 
     @property
     def ok(self) -> bool:
         return self.reason is None
 
     @property
+    def metric(self) -> str:
+        return headline_metric(self.arrays)
+
+    @property
     def steps(self) -> int:
-        return int(self.arrays[metric_of(self.arrays)].shape[1])
+        return int(self.arrays[self.metric].shape[1])
+
+    @property
+    def runs(self) -> int:
+        return run_count(self.arrays, self.metric)
+
+    @property
+    def keep_mean(self) -> bool:
+        """A ``metrics.keep=mean`` job: ``arrays[metric]`` is the ``[1, T]`` mean over runs."""
+        return f"{self.metric}_segment_sum" in self.arrays
 
 
 @dataclass
 class Model:
-    """Jobs that ran the same model, their runs concatenated along the run axis."""
+    """Jobs that ran the same model, their runs pooled along the run axis."""
 
     label: str
     jobs: list[Job]
     metric: str
-    values: np.ndarray                 # [R, T]
+    steps: int
+    means: RunMeans                    # the pooled per-run means (as each job's summary.json computes them)
+    bounds: list[int]                  # the schedule's phases [0, ..., T]
+    curve: np.ndarray | None           # [R, T] to draw, [1, T] (a mean over runs only), or None (cannot draw)
     optimal_action: np.ndarray | None  # [T]
     optimal_param: np.ndarray | None   # [T]
 
     @property
     def runs(self) -> int:
-        return int(self.values.shape[0])
+        return int(len(self.means.per_run))
+
+    @property
+    def mean(self) -> float:
+        return mean_sd(self.means.per_run)[0]
 
     def stats(self) -> dict[str, Any]:
-        """Mean over runs and steps, overall and per schedule phase, with the sd over runs of the per-run means."""
+        """Mean over runs, overall and per schedule phase, with the sd over runs of the per-run means."""
+        mean, sd = mean_sd(self.means.per_run)
         out: dict[str, Any] = {
-            "label": self.label, "metric": self.metric, "runs": self.runs, "steps": int(self.values.shape[1]),
+            "label": self.label, "metric": self.metric, "runs": self.runs, "steps": self.steps,
             "jobs": [job.name for job in self.jobs], "seeds": [job.config.get("seed") for job in self.jobs],
-            "mean": _mean(self.values), "sd_over_runs": _sd_over_runs(self.values), "phases": [],
+            "mean": mean, "sd_over_runs": sd, "phases": [],
         }
         if self.optimal_action is not None:
-            bounds = [0, *plots.switch_steps(self.optimal_action, self.optimal_param), self.values.shape[1]]
-            out["phases"] = [
-                {"start": a, "stop": b, "action": f"a{int(self.optimal_action[a]) + 1}",
-                 "param": float(self.optimal_param[a]),
-                 "mean": _mean(self.values[:, a:b]), "sd_over_runs": _sd_over_runs(self.values[:, a:b])}
-                for a, b in zip(bounds[:-1], bounds[1:])
-            ]
+            out["phases"] = phase_rows(self.means, self.bounds, self.optimal_action, self.optimal_param)
         return out
-
-
-def _mean(values: np.ndarray) -> float:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return float(np.nanmean(values))
-
-
-def _sd_over_runs(values: np.ndarray) -> float:
-    """The sd over runs of each run's mean (numpy's std, ddof=0, as in each run's summary.json)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return float(np.nanstd(np.nanmean(values, axis=1)))
-
-
-def metric_of(arrays: dict[str, np.ndarray]) -> str:
-    return "engagement" if "engagement" in arrays else "reward"
 
 
 # ---------------------------------------------------------------- finding and reading jobs
@@ -194,17 +215,51 @@ def read_job(path: Path, name: str) -> Job:
     else:
         try:
             with np.load(path / "metrics.npz") as data:
-                job.arrays = {k: data[k] for k in data.files
-                              if k in ("engagement", "reward", "optimal_action", "optimal_param")
-                              or k.startswith(GRID_PREFIX)}
+                job.arrays = {k: data[k] for k in data.files if k in READ_KEYS or k.startswith(GRID_PREFIX)}
         except (OSError, ValueError) as error:
             job.reason = f"metrics.npz unreadable: {type(error).__name__}: {error}"
             return job
-        if "engagement" not in job.arrays and "reward" not in job.arrays:
-            job.reason = "metrics.npz has neither 'engagement' nor 'reward'"
-        elif job.arrays[metric_of(job.arrays)].ndim != 2 or job.steps == 0:
-            job.reason = f"metrics.npz '{metric_of(job.arrays)}' is not [R, T] with T > 0"
+        job.reason = _arrays_problem(job)
     return job
+
+
+def _arrays_problem(job: Job) -> str | None:
+    """Why the job's arrays cannot be reported (None when they can)."""
+    if not any(key in job.arrays for key in HEADLINE):
+        return f"metrics.npz has none of {', '.join(map(repr, HEADLINE))}"
+    metric = job.metric
+    if job.arrays[metric].ndim != 2 or job.steps == 0:
+        return f"metrics.npz '{metric}' is not [R, T] with T > 0, got shape {list(job.arrays[metric].shape)}"
+    keep = (job.config.get("metrics") or {}).get("keep") if isinstance(job.config.get("metrics"), dict) else None
+    if keep == "mean" and not job.keep_mean:
+        return (f"metrics.keep=mean, but metrics.npz has no '{metric}_segment_sum': its [1, T] '{metric}' is a mean "
+                f"over runs, so the number of runs and the sd over runs cannot be read")
+    if job.keep_mean:
+        starts = job.arrays.get("segment_start")
+        sums, counts = job.arrays[f"{metric}_segment_sum"], job.arrays.get(f"{metric}_segment_count")
+        if starts is None or counts is None or len(starts) == 0 or sums.shape != counts.shape \
+                or sums.ndim != 1 or len(sums) % len(starts):
+            return (f"metrics.npz '{metric}_segment_sum' {list(sums.shape)} does not match '{metric}_segment_count' "
+                    f"and 'segment_start' (expected [S * R], [S * R] and [S])")
+    try:
+        headline_means(job.arrays, job.steps)
+    except (ValueError, IndexError, KeyError) as error:
+        return f"metrics.npz '{metric}' unreadable: {type(error).__name__}: {error}"
+    return None
+
+
+def _select_runs(job: Job, mask: np.ndarray) -> dict[str, np.ndarray]:
+    """The job's arrays of the runs in ``mask`` (``[R]``), in either keep mode; ``sweep_*`` arrays left out."""
+    arrays = {k: v for k, v in job.arrays.items() if not k.startswith(GRID_PREFIX)}
+    metric = job.metric
+    if not job.keep_mean:
+        arrays[metric] = job.arrays[metric][mask]
+        return arrays
+    segments = len(job.arrays["segment_start"])
+    for kind in ("sum", "count"):
+        name = f"{metric}_segment_{kind}"
+        arrays[name] = job.arrays[name].reshape(segments, -1)[:, mask].ravel()
+    return arrays
 
 
 def split_grid(job: Job) -> list[Job]:
@@ -214,9 +269,13 @@ def split_grid(job: Job) -> list[Job]:
     joins its overrides, so parts group and label like jobs of a Hydra sweep over those keys.
     """
     keys = sorted(k for k in job.arrays if k.startswith(GRID_PREFIX))
-    metric = metric_of(job.arrays)
-    runs = job.arrays[metric].shape[0]
-    if not keys or any(job.arrays[k].shape != (runs,) for k in keys):
+    runs = job.runs
+    if not keys:
+        return [job]
+    wrong = [f"'{k}' {list(job.arrays[k].shape)}" for k in keys if job.arrays[k].shape != (runs,)]
+    if wrong:  # the grid points cannot be told apart: refuse rather than merge them into one model
+        job.reason = (f"run-axis sweep arrays {', '.join(wrong)} are not one value per run [{runs}]: "
+                      f"its grid points cannot be told apart")
         return [job]
     table = np.stack([job.arrays[k] for k in keys], axis=1)
     _, first = np.unique(table, axis=0, return_index=True)
@@ -228,12 +287,10 @@ def split_grid(job: Job) -> list[Job]:
         for key, value in values.items():
             group, _, name = key.partition(".")
             config.setdefault(group, {})[name] = value
-        arrays = {k: v for k, v in job.arrays.items() if not k.startswith(GRID_PREFIX)}
-        arrays[metric] = job.arrays[metric][mask]
         point = ",".join(f"{k}={v:g}" for k, v in values.items())
         parts.append(Job(f"{job.name}[{point}]", job.path, config,
                          [*job.overrides, *(f"{k}={v:g}" for k, v in values.items())], job.choices, job.summary,
-                         None, arrays))
+                         None, _select_runs(job, mask), own_curve=not job.keep_mean or bool(mask.all())))
     return parts
 
 
@@ -322,11 +379,21 @@ def group_jobs(jobs: Sequence[Job], label_keys: Sequence[str] = ()) -> tuple[dic
     groups: dict[str, list[Job]] = {}
     for job in jobs:
         groups.setdefault(keyed[id(job)], []).append(job)
+    for label, members in list(groups.items()):  # one metric per model (--label may join different tasks)
+        for job in [j for j in members if j.metric != members[0].metric]:
+            members.remove(job)
+            groups.setdefault(f"{label} ({job.metric})", []).append(job)
     left_out: list[Job] = []
     for label, members in groups.items():
-        steps = members[0].steps
-        for job in [j for j in members if j.steps != steps]:
-            job.reason = f"T={job.steps} steps, but the model '{label}' has T={steps} (job {members[0].name})"
+        head = members[0]
+        for job in [j for j in members if j.steps != head.steps]:
+            job.reason = f"T={job.steps} steps, but the model '{label}' has T={head.steps} (job {head.name})"
+            members.remove(job)
+            left_out.append(job)
+        bounds = phase_bounds(head.arrays, head.steps)
+        for job in [j for j in members if phase_bounds(j.arrays, j.steps) != bounds]:
+            job.reason = (f"its schedule switches at steps {phase_bounds(job.arrays, job.steps)[1:-1]}, but the "
+                          f"model '{label}' at {bounds[1:-1]} (job {head.name})")
             members.remove(job)
             left_out.append(job)
     return groups, left_out
@@ -345,7 +412,7 @@ def _default_labels(jobs: Sequence[Job]) -> dict[int, str]:
     identities = {id(job): _identity(job) for job in jobs}
     relevant = [[o for o in job.overrides
                  if _override_key(o) not in (*POPULATION_KEYS, *BOOKKEEPING_KEYS, "explorer")
-                 and not _override_key(o).startswith("hydra")] for job in jobs]
+                 and not _override_key(o).startswith(("hydra", "metrics."))] for job in jobs]
     shared = set.intersection(*(set(r) for r in relevant)) if relevant else set()
     first: dict[str, Job] = {}
     labels: dict[str, str] = {}
@@ -371,16 +438,66 @@ def _default_labels(jobs: Sequence[Job]) -> dict[int, str]:
     return {id(job): labels[identities[id(job)]] for job in jobs}
 
 
-def build_models(groups: dict[str, list[Job]]) -> list[Model]:
-    models = []
+def _latest(values: np.ndarray) -> np.ndarray:
+    """Each row's last finite value up to each step (NaN before the first): episode returns as a curve.
+
+    >>> _latest(np.array([[np.nan, 1.0, np.nan, 3.0, np.nan]]))
+    array([[nan,  1.,  1.,  3.,  3.]])
+    """
+    index = np.where(np.isfinite(values), np.arange(values.shape[1]), 0)
+    index = np.maximum.accumulate(index, axis=1)
+    out = np.take_along_axis(values, index, axis=1)
+    return np.where(np.isfinite(values).cumsum(1) > 0, out, np.nan)
+
+
+def _curve(members: Sequence[Job]) -> np.ndarray | None:
+    """What ``report.png`` draws: every run ``[R, T]``; with keep=mean jobs the run-weighted mean ``[1, T]`` only.
+
+    Episode returns (NaN between episode ends) are drawn as the return of each run's latest episode.
+    """
+    metric = members[0].metric
+    drawn = [job for job in members if job.own_curve]
+    if not drawn:
+        return None
+    values = [job.arrays[metric].astype(np.float64) for job in drawn]
+    if ignores_nan(metric):
+        values = [_latest(v) for v in values]
+    if not any(job.keep_mean for job in drawn):
+        return np.concatenate(values, axis=0)
+    with warnings.catch_warnings():  # steps at which no episode of a job ended
+        warnings.simplefilter("ignore", RuntimeWarning)
+        means = np.stack([np.nanmean(v, axis=0) for v in values])
+    weights = np.array([job.runs for job in drawn], dtype=np.float64)[:, None] * np.isfinite(means)
+    with np.errstate(invalid="ignore"):
+        return ((np.where(np.isfinite(means), means, 0.0) * weights).sum(0) / weights.sum(0))[None]
+
+
+def build_models(groups: dict[str, list[Job]]) -> tuple[list[Model], list[str]]:
+    """One model per group, its runs pooled; and notes on what keep=mean jobs leave out of the figure."""
+    models, notes = [], []
     for label, members in groups.items():
         if not members:
             continue
-        metric = metric_of(members[0].arrays)
-        values = np.concatenate([job.arrays[metric].astype(np.float64) for job in members], axis=0)
-        head = members[0].arrays
-        models.append(Model(label, members, metric, values, head.get("optimal_action"), head.get("optimal_param")))
-    return models
+        head = members[0]
+        metric, bounds, _ = headline_means(head.arrays, head.steps)
+        means = pool([headline_means(job.arrays, job.steps)[2] for job in members])
+        curve = _curve(members)
+        models.append(Model(label, members, metric, head.steps, means, bounds, curve,
+                            head.arrays.get("optimal_action"), head.arrays.get("optimal_param")))
+        mean_jobs = [job for job in members if job.keep_mean]
+        split = [job for job in mean_jobs if not job.own_curve]
+        if curve is None:
+            notes.append(f"model '{label}': its jobs ({', '.join(j.name for j in split)}) are grid points of "
+                         f"metrics.keep=mean run-axis sweeps, whose per-step mean is over all their points: the "
+                         f"table's numbers are this point's (from per-run segment sums); report.png does not draw it")
+        elif mean_jobs:
+            left = f"; not drawn: {', '.join(j.name for j in split)} (its per-step mean is over all grid points)" \
+                if split else ""
+            notes.append(f"model '{label}': {sum(j.runs for j in mean_jobs)} of its {models[-1].runs} runs come "
+                         f"from metrics.keep=mean jobs ({', '.join(j.name for j in mean_jobs)}): the table counts "
+                         f"and spreads them from per-run segment sums; report.png draws the mean over runs "
+                         f"without the sd band{left}")
+    return models, notes
 
 
 # ---------------------------------------------------------------- writing the report
@@ -409,34 +526,59 @@ def _duplicate_seeds(model: Model) -> list[str]:
     return notes
 
 
+def _by_metric(items: Sequence[Any], metric_of: Any) -> dict[str, list[Any]]:
+    """Items grouped by metric, in order of first appearance: each metric gets its own table and figure."""
+    out: dict[str, list[Any]] = {}
+    for item in items:
+        out.setdefault(metric_of(item), []).append(item)
+    return out
+
+
+def _what(metric: str) -> str:
+    if metric == "episode_return":
+        return "Mean episode return of the episodes that ended"
+    return f"Mean {metric} over runs and steps"
+
+
 def markdown(stats: list[dict[str, Any]], failed: list[Job], notes: list[str], sources: Sequence[Path],
-             optuna: list[dict[str, Any]], plotted: int) -> str:
-    metric = stats[0]["metric"] if stats else "engagement"
+             optuna: list[dict[str, Any]], figures: dict[str, dict[str, Any]]) -> str:
+    """``report.md``: one table per headline metric (its column named by it), the failed jobs and the notes.
+
+    Args:
+        figures: per metric, ``{"file": "report.png", "drawn": n, "models": m}`` (absent: no figure).
+    """
     lines = ["# torchparam report", "", "Sources: " + ", ".join(f"`{s}`" for s in sources), ""]
-    if stats:
-        lines += [f"Mean {metric} over runs and steps, ± the sd over runs of each run's mean; "
-                  f"runs = R summed over the model's jobs.", ""]
-        phase_lists = [[_phase_name(p) for p in s["phases"]] for s in stats]
+    tables = _by_metric(stats, lambda s: s["metric"])
+    for metric, rows in tables.items():
+        if len(tables) > 1:
+            lines += [f"## {metric}", ""]
+        lines += [f"{_what(metric)}, ± the sd over runs of each run's mean; runs = R summed over the model's jobs.",
+                  ""]
+        phase_lists = [[_phase_name(p) for p in s["phases"]] for s in rows]
         same_phases = all(p == phase_lists[0] for p in phase_lists) and bool(phase_lists[0])
         header = ["model", "runs", "jobs", f"mean {metric}"]
         if same_phases:
             header += phase_lists[0]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        for s in stats:
+        for s in rows:
             row = [s["label"].replace("|", "\\|"), str(s["runs"]), str(len(s["jobs"])),
                    _cell(s["mean"], s["sd_over_runs"])]
             if same_phases:
                 row += [_cell(p["mean"], p["sd_over_runs"]) for p in s["phases"]]
             lines.append("| " + " | ".join(row) + " |")
-        if not same_phases and any(s["phases"] for s in stats):
-            lines += ["", "Per phase:", "", "| model | phase | mean |", "|---|---|---|"]
-            for s in stats:
+        if not same_phases and any(s["phases"] for s in rows):
+            lines += ["", "Per phase:", "", f"| model | phase | mean {metric} |", "|---|---|---|"]
+            for s in rows:
                 lines += [f"| {s['label']} | {_phase_name(p)} | {_cell(p['mean'], p['sd_over_runs'])} |"
                           for p in s["phases"]]
         lines += ["", "Jobs per model:", ""]
-        lines += [f"- {s['label']}: {', '.join(s['jobs'])} (seeds {', '.join(map(str, s['seeds']))})" for s in stats]
-        shown = "" if plotted == len(stats) else f" (the {plotted} best of {len(stats)} models)"
-        lines += ["", f"![{metric}](report.png){shown}", ""]
+        lines += [f"- {s['label']}: {', '.join(s['jobs'])} (seeds {', '.join(map(str, s['seeds']))})" for s in rows]
+        figure = figures.get(metric)
+        if figure:
+            shown = "" if figure["drawn"] == figure["models"] else \
+                f" (the {figure['drawn']} best of {figure['models']} models)"
+            lines += ["", f"![{metric}]({figure['file']}){shown}"]
+        lines.append("")
     for study in optuna:
         lines += [f"Optuna ({study['source']}): best value {study.get('best_value')}, "
                   f"best params {study.get('best_params')}", ""]
@@ -445,6 +587,36 @@ def markdown(stats: list[dict[str, Any]], failed: list[Job], notes: list[str], s
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     return "\n".join(lines) + "\n"
+
+
+def _figure(models: Sequence[Model], plot_max: int, path: Path) -> dict[str, Any] | None:
+    """Draw the best ``plot_max`` of ``models`` (all of one metric) that have a curve; None if none has."""
+    drawable = [m for m in models if m.curve is not None]
+    if not drawable:
+        return None
+    best_first = sorted(drawable, key=lambda m: _rank(m.mean))[:plot_max] if len(drawable) > plot_max else drawable
+    shown = {m.label for m in best_first}
+    drawn = [m for m in drawable if m.label in shown]
+    head = drawn[0]
+    switches = [] if head.optimal_action is None else plots.switch_steps(head.optimal_action, head.optimal_param)
+    with warnings.catch_warnings():  # steps before a model's first episode ended
+        warnings.simplefilter("ignore", RuntimeWarning)
+        fig = plots.comparison_figure({m.label: m.curve for m in drawn}, switches, ylabel=head.metric)
+    ax = fig.axes[0]
+    for line in ax.get_lines():  # a [1, T] mean over keep=mean runs is not one run: say how many it averages
+        model = next((m for m in drawn if line.get_label() == f"{m.label} (n={len(m.curve)})"), None)
+        if model is not None and len(model.curve) != model.runs:
+            line.set_label(f"{model.label} (n={model.runs}, mean only)")
+    more = "" if len(drawn) == len(models) else f"; the {len(drawn)} best of {len(models)} models drawn"
+    ax.set_title(f"{sum(m.runs for m in models)} runs in {sum(len(m.jobs) for m in models)} jobs{more}")
+    if len(drawn) > 3:  # many models: the legend beside the plot, not over the curves
+        fig.set_size_inches(14, 4.5)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    else:
+        ax.legend(loc="lower right")
+    fig.tight_layout()
+    plots.save(fig, path)
+    return {"file": path.name, "drawn": len(drawn), "models": len(models)}
 
 
 def _optuna_results(roots: Sequence[Path]) -> list[dict[str, Any]]:
@@ -484,38 +656,29 @@ def report(dirs: Sequence[Path], out: Path | None = None, label_keys: Sequence[s
     readable = [job for job in jobs if job.ok]
     groups, left_out = group_jobs(readable, label_keys) if readable else ({}, [])
     failed = [job for job in jobs if not job.ok]
-    models = build_models(groups)
+    models, keep_notes = build_models(groups)
     stats = [m.stats() for m in models]
     if sort == "mean":  # best first, NaN last
         order = sorted(range(len(stats)), key=lambda i: _rank(stats[i]["mean"]))
         stats, models = [stats[i] for i in order], [models[i] for i in order]
-    notes = [n for m in models for n in _duplicate_seeds(m)]
+    notes = [n for m in models for n in _duplicate_seeds(m)] + keep_notes
     optuna = _optuna_results(roots)
     out.mkdir(parents=True, exist_ok=True)
-    best_first = sorted(models, key=lambda m: _rank(_mean(m.values)))[:plot_max] if len(models) > plot_max else models
-    if models:
-        shown = {m.label for m in best_first}
-        curves = {m.label: m.values for m in models if m.label in shown}
-        head = models[0]
-        switches = [] if head.optimal_action is None else plots.switch_steps(head.optimal_action, head.optimal_param)
-        fig = plots.comparison_figure(curves, switches, ylabel=head.metric)
-        ax = fig.axes[0]
-        drawn = "" if len(curves) == len(models) else f"; the {len(curves)} best of {len(models)} models drawn"
-        ax.set_title(f"{sum(m.runs for m in models)} runs in {sum(len(m.jobs) for m in models)} jobs{drawn}")
-        if len(curves) > 3:  # many models: the legend beside the plot, not over the curves
-            fig.set_size_inches(14, 4.5)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-        fig.tight_layout()
-        plots.save(fig, out / "report.png")
+    figures: dict[str, dict[str, Any]] = {}
+    for i, (metric, members) in enumerate(_by_metric(models, lambda m: m.metric).items()):
+        figure = _figure(members, plot_max, out / ("report.png" if i == 0 else f"report_{metric}.png"))
+        if figure is not None:
+            figures[metric] = figure
     result = {
         "sources": [str(r) for r in roots],
         "models": stats,
         "failed": [{"job": job.name, "path": str(job.path), "reason": job.reason} for job in failed],
         "notes": notes,
         "optuna": optuna,
+        "figures": {metric: figure["file"] for metric, figure in figures.items()},
     }
     (out / "report.json").write_text(json.dumps(result, indent=2, default=str))
-    (out / "report.md").write_text(markdown(stats, failed, notes, roots, optuna, len(best_first)))
+    (out / "report.md").write_text(markdown(stats, failed, notes, roots, optuna, figures))
     result["out"] = str(out)
     return result
 

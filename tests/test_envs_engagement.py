@@ -4,6 +4,9 @@ import pytest
 import torch
 
 from torchparam.envs import EngagementTask, Schedule
+from torchparam.envs.base import ScheduledTask
+from torchparam.envs.engagement import MAX_GRID_POINTS, Dynamics, engagement_step
+from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction
 
 
@@ -110,11 +113,109 @@ def test_env_follows_switch_period():
     ({"schedule": [[0, "a7", 0.0]]}, "outside the task's 6 actions"),
     ({"schedule": [[5, "a1", 0.0]]}, "first entry must start at step 0"),
     ({"schedule": [[0, "a1", 0.0], [0, "a2", 1.0]]}, "must increase strictly"),
-    ({"alternate": [["b2", 0.0]]}, "an action is a name"),
+    ({"alternate": [["b2", 0.0]]}, "must be an action name"),
 ])
 def test_bad_configuration_raises_naming_the_key(kwargs, message):
     with pytest.raises(ValueError, match=message):
         EngagementTask(1, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    # the schedule: each entry [start, action, param], starts integers from 0 on, increasing
+    ({"schedule": [[0, "a1", math.nan]]}, "env.schedule[0].param must be a finite number, got nan"),
+    ({"schedule": [[0, "a1", 0.0], [20, "a2", math.inf]]}, "env.schedule[1].param must be a finite number, got inf"),
+    ({"schedule": []}, "env.schedule must be null (alternate every env.switch_period steps) or a non-empty list"),
+    ({"schedule": "a1"}, "env.schedule must be null"),
+    ({"schedule": [[0, "a1", 0.0], [2.5, "a2", 1.0]]}, "env.schedule[1].start must be an integer >= 0, got 2.5"),
+    ({"schedule": [[0, "a1", 0.0, 7]]}, "env.schedule[0] must be [start, action, param] (3 items), got"),
+    ({"schedule": [[0, "a1"]]}, "env.schedule[0] must be [start, action, param] (3 items), got [0, 'a1']"),
+    ({"schedule": [{"start": 0, "action": "a1", "param": 0.0, "sigma": 3}]}, "exactly the keys"),
+    ({"schedule": [{"start": 0, "action": "a1"}]}, "exactly the keys"),
+    ({"schedule": [[0, "a1", 0.0], [50, "a2", 1.0], [40, "a3", 2.0]]},
+     "env.schedule[2].start must be > 50 (start steps must increase strictly), got 40"),
+    ({"schedule": [[0, "x1", 0.0]]}, "env.schedule[0].action must be an action name 'a1'..'a6'"),
+    ({"schedule": [[0, True, 0.0]]}, "env.schedule[0].action must be an action name"),
+    ({"schedule": [[0, "a1", "50"]]}, "env.schedule[0].param must be a finite number, got '50'"),
+    ({"alternate": [["a1", math.nan]]}, "env.alternate[0].param must be a finite number, got nan"),
+    ({"alternate": []}, "env.alternate must be a non-empty list"),
+    # the grid: an integer, at most MAX_GRID_POINTS (every step is linear in it)
+    ({"params": "grid", "grid_points": 1e8}, "env.grid_points must be an integer in [2, 10001], got 100000000.0"),
+    ({"params": "grid", "grid_points": 20.5}, "env.grid_points must be an integer in [2, 10001], got 20.5"),
+    ({"params": "grid", "grid_points": 1}, "env.grid_points must be an integer in"),
+    # the constants
+    ({"switch_period": 2.5}, "env.switch_period must be a positive integer, got 2.5"),
+    ({"e0": 0.0}, "env.e0 must be a finite number in (0, 10], got 0.0"),
+    ({"e_max": -1.0}, "env.e_max must be a finite number > 0, got -1.0"),
+    ({"eta_up": 2.0}, "env.eta_up must be a finite number in [0, 1], got 2.0"),
+    ({"eta_down": math.nan}, "env.eta_down must be a finite number"),
+    ({"lam": 1.5}, "env.lam must be a finite number in [0, 1], got 1.5"),
+    ({"sigma_star": 0.0}, "env.sigma_star must be a finite number > 0, got 0.0"),
+    ({"low": math.inf}, "env.low must be a finite number, got inf"),
+    ({"high": -200.0}, "env.high must be a finite number > -100, got -200.0"),
+    ({"num_actions": 0.5}, "env.num_actions must be a positive integer, got 0.5"),
+    ({"features": "pixels"}, "env.features must be one of ['bias', 'tcds'], got 'pixels'"),
+    ({"reward": None}, "env.reward must be one of"),
+])
+def test_loose_input_is_refused_naming_key_expected_and_got(kwargs, message):
+    with pytest.raises(ConfigError) as err:
+        EngagementTask(1, **kwargs)
+    assert message in str(err.value)
+
+
+def test_runs_must_be_a_positive_integer():
+    for runs in (0, 2.5, True):
+        with pytest.raises(ConfigError, match="runs must be a positive integer"):
+            EngagementTask(runs)
+
+
+def test_the_largest_grid_is_accepted_and_every_step_is_snapped_to_it():
+    env = EngagementTask(2, params="grid", grid_points=MAX_GRID_POINTS)
+    env.reset()
+    result = env.step(ParamAction(torch.tensor([1, 1]), torch.tensor([[0.013], [-49.99]])))
+    assert result.info["clipped"].tolist() == [1.0, 1.0]  # snapped to 0.02 steps
+
+
+def test_schedules_accept_mappings_lists_and_indices():
+    entries = [{"start": 0, "action": "a6", "param": -20}, [400, 1, 20.0]]
+    env = EngagementTask(1, schedule=entries)
+    assert [env.optimal(t) for t in (0, 399, 400, 10**6)] == [(5, -20.0), (5, -20.0), (1, 20.0), (1, 20.0)]
+
+
+def test_respond_then_advance_is_step_and_advance_moves_only_the_clock():
+    kwargs = dict(switch_period=3, alternate=[["a1", 0.0], ["a3", 10.0]])
+    stepped, responded = EngagementTask(4, **kwargs), EngagementTask(4, **kwargs)
+    assert isinstance(stepped, ScheduledTask) and not isinstance(object(), ScheduledTask)
+    stepped.reset(), responded.reset()
+    g = torch.Generator().manual_seed(0)
+    for t in range(8):
+        action = ParamAction(torch.randint(6, (4,), generator=g), torch.rand(4, 1, generator=g) * 40 - 10)
+        a, b = stepped.step(action), responded.respond(action, *responded.optimal(responded.t))
+        responded.advance(1)
+        assert stepped.t == responded.t == t + 1
+        assert torch.equal(a.reward, b.reward) and torch.equal(a.info["engagement"], b.info["engagement"])
+    before = responded.engagement.clone()
+    responded.advance(5)
+    assert responded.t == 13 and torch.equal(responded.engagement, before)
+    responded.advance(0)
+    assert responded.t == 13
+    for k in (-1, 1.5):
+        with pytest.raises(ConfigError, match="advance: k must be an integer >= 0"):
+            responded.advance(k)
+
+
+def test_engagement_step_checks_shapes_and_leaves_its_inputs():
+    e, action, param = torch.full((3,), 5.0), torch.tensor([1, 1, 0]), torch.tensor([-50.0, 0.0, -50.0])
+    e_next, reward = engagement_step(Dynamics(), e, action, param, 1, -50.0)
+    assert e.tolist() == [5.0] * 3 and param.tolist() == [-50.0, 0.0, -50.0]
+    assert e_next.tolist()[0] == pytest.approx(5.5) and e_next[1] < 5.0 and e_next[2] == pytest.approx(4.75)
+    per_run, _ = engagement_step(Dynamics(), e, action, param, torch.tensor([1, 1, 0]), torch.tensor([-50.0] * 3))
+    assert per_run[2] == pytest.approx(5.5)
+    with pytest.raises(ValueError, match=r"param must be \[3\] like engagement, got shape \[3, 1\]"):
+        engagement_step(Dynamics(), e, action, param[:, None], 1, -50.0)
+    with pytest.raises(ValueError, match=r"mu_star must be a number, a 0-d tensor or \[3\], got shape \[2\]"):
+        engagement_step(Dynamics(), e, action, param, 1, torch.zeros(2))
+    with pytest.raises(ValueError, match=r"engagement must be \[R\]"):
+        engagement_step(Dynamics(), e[None], action, param, 1, -50.0)
 
 
 def test_bad_action_batch_raises_value_error():

@@ -2,12 +2,34 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import torch
 from torch import Tensor
 
+from torchparam.checks import Number
+from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
+
+_POSITIVE = Number(integer=True, ge=1)
+
+
+def positive_int(key: str, value: Any) -> int:
+    """``value`` as an int >= 1, or a :class:`ConfigError` in the wording the app's messages keep.
+
+    The accept rule is the shared one (``Number(integer=True, ge=1)``: no bools, no fractions).
+    """
+    try:
+        return _POSITIVE(key, value)
+    except ConfigError:
+        raise ConfigError(f"{key} must be a positive integer, got {value!r}") from None
+
+
+def flag(key: str, value: Any) -> bool:
+    """``value`` if it is a bool; a :class:`ConfigError` otherwise (``"no"`` or ``0`` would read as a choice)."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{key} must be true or false, got {value!r}")
+    return value
 
 
 class StepResult(NamedTuple):
@@ -19,7 +41,7 @@ class StepResult(NamedTuple):
         terminated: ``[R]`` bool: the episode ended in a terminal state (no bootstrap).
         truncated: ``[R]`` bool: the episode was cut by a time limit (bootstrap from ``next_obs``).
         next_obs: ``[R, S]`` the state the transition reached, before any reset; TD targets use it.
-        info: extra per-run tensors to record (for example ``engagement``).
+        info: extra per-run tensors to record (for example ``engagement``), each leading with ``R``.
     """
 
     obs: Tensor
@@ -35,7 +57,8 @@ class TensorEnv:
 
     Subclasses set ``space`` (a :class:`ParamActionSpace`), ``runs`` and ``obs_dim`` and implement
     :meth:`reset` and :meth:`step`. Randomness comes only from the generator handed in.
-    Environments that have a schedule of optimal actions also implement :meth:`optimal`.
+    Environments whose optimal action follows a clock also implement :class:`ScheduledTask`.
+    :func:`torchparam.envs.check.check_env` checks that a subclass keeps this contract.
     """
 
     space: ParamActionSpace
@@ -54,3 +77,31 @@ class TensorEnv:
 
     def load_state_dict(self, state: dict[str, Tensor]) -> None:
         del state
+
+
+@runtime_checkable
+class ScheduledTask(Protocol):
+    """A task whose optimal ``(action, parameter)`` follows a clock, so a loop can step it in compiled chunks.
+
+    ``step(action)`` of such a task is ``respond(action, *optimal(t))`` followed by ``advance(1)``.
+    A compiled loop reads the optimal tuples of k steps ahead with :meth:`optimal`, runs
+    :meth:`respond` k times inside one compiled call (the tuples as tensors), then moves the clock
+    once with ``advance(k)``. Check with ``isinstance(env, ScheduledTask)`` (the methods' presence;
+    :class:`~torchparam.envs.engagement.EngagementTask` is one).
+
+    >>> from torchparam.envs.engagement import EngagementTask
+    >>> isinstance(EngagementTask(1), ScheduledTask)
+    True
+    """
+
+    def optimal(self, t: int) -> tuple[int, float]:
+        """The optimal ``(0-based action, parameter)`` at step ``t``; reads the schedule, changes nothing."""
+        ...
+
+    def respond(self, action: ParamAction, a_star: int | Tensor, mu_star: float | Tensor) -> StepResult:
+        """Step the dynamics for ``action`` when ``(a_star, mu_star)`` is optimal, without moving the clock."""
+        ...
+
+    def advance(self, k: int) -> None:
+        """Move the task's clock on by ``k >= 0`` steps (after ``k`` calls of :meth:`respond`)."""
+        ...

@@ -1,14 +1,17 @@
-"""The paper's simulated human-robot engagement task, batched over R runs."""
+"""The paper's simulated human-robot engagement task, batched over R runs, and its dynamics as pure functions."""
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
 
-from torchparam.envs.base import StepResult, TensorEnv
+from torchparam.checks import choice, integer, number
+from torchparam.envs.base import StepResult, TensorEnv, positive_int
 from torchparam.envs.schedule import Schedule
+from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 #: Observation features of the single state: a constant 1 (tabular), or the authors' code's
@@ -16,6 +19,106 @@ from torchparam.spaces import ParamAction, ParamActionSpace
 FEATURES = {"bias": [1.0], "tcds": [0.0, 1.0, 1.0, 0.0, 0.0]}
 REWARDS = ("paper", "code")
 PARAM_MODES = ("continuous", "grid")
+#: The most grid points ``params="grid"`` accepts: every step snaps each parameter to the grid,
+#: a cost linear in its size (10,001 points are a step of 0.02 on the paper's [-100, 100]).
+MAX_GRID_POINTS = 10_001
+
+
+class Dynamics(NamedTuple):
+    """The constants of the engagement dynamics (Khamassi & Tzafestas 2016, sec. 3), named as in the paper.
+
+    Attributes:
+        e_min, e_max: the range of the engagement E.
+        eta_up, eta_down: the rates at which E rises towards ``e_max`` and falls towards ``e_min``.
+        sigma_star: the width of the re-engagement bump H around mu*.
+        reward: ``"paper"`` or ``"code"`` (see :class:`EngagementTask`).
+        lam: the weight of the change of E in the paper's reward.
+    """
+
+    e_min: float = 0.0
+    e_max: float = 10.0
+    eta_up: float = 0.1
+    eta_down: float = 0.05
+    sigma_star: float = 10.0
+    reward: str = "paper"
+    lam: float = 0.7
+
+
+def check_dynamics(e0: Any, e_min: Any, e_max: Any, eta_up: Any, eta_down: Any, sigma_star: Any, reward: Any,
+                   lam: Any) -> Dynamics:
+    """The constants checked (each refusal names the ``env.`` key, what was expected and what came).
+
+    E stays within ``[e_min, e_max]`` only for rates in ``[0, 1]``; ``e0`` must lie in ``(e_min, e_max]``.
+    """
+    e_min = number("env.e_min", e_min)
+    e_max = number("env.e_max", e_max, gt=e_min)
+    number("env.e0", e0, gt=e_min, le=e_max)
+    return Dynamics(e_min, e_max, number("env.eta_up", eta_up, ge=0, le=1),
+                    number("env.eta_down", eta_down, ge=0, le=1), number("env.sigma_star", sigma_star, gt=0),
+                    choice("env.reward", reward, REWARDS), number("env.lam", lam, ge=0, le=1))
+
+
+def reengagement(param: Tensor, mu_star: float | Tensor, sigma_star: float) -> Tensor:
+    """H(x) = 2 (exp(-(x - mu*)^2 / (2 sigma*^2)) - 0.5), in [-1, 1]; ``param`` and the result ``[R]``."""
+    d = param - mu_star
+    return torch.exp(d.mul_(d).div_(-2.0 * sigma_star**2)).sub_(0.5).mul_(2.0)
+
+
+def _check_target(name: str, x: int | float | Tensor, runs: int) -> None:
+    if isinstance(x, Tensor) and x.shape not in ((), (runs,)):
+        raise ValueError(f"{name} must be a number, a 0-d tensor or [{runs}], got shape {list(x.shape)}")
+
+
+def engagement_step(dynamics: Dynamics, engagement: Tensor, action: Tensor, param: Tensor, a_star: int | Tensor,
+                    mu_star: float | Tensor) -> tuple[Tensor, Tensor]:
+    """One response of the virtual human: the next engagement E' and the reward, both ``[R]``.
+
+    Only the optimal action ``a_star`` with a parameter near ``mu_star`` re-engages:
+    E' = E + eta_up (e_max - E) H if H >= 0, E' = E - eta_down (e_min - E) H if H < 0, and any
+    other action gives E' = E + eta_down (e_min - E). Pure: the inputs are left as they are.
+
+    Args:
+        dynamics: the task's constants.
+        engagement: ``[R]`` E before the step.
+        action: ``[R]`` the 0-based actions taken.
+        param: ``[R]`` their (already clipped) parameters.
+        a_star, mu_star: the optimal action and parameter: numbers, 0-d tensors, or ``[R]`` (one per run).
+
+    Returns:
+        ``(e_next, reward)``, each ``[R]``.
+
+    Raises:
+        ValueError: the shapes do not agree (the message names the argument).
+
+    >>> e_next, reward = engagement_step(Dynamics(), torch.tensor([5.0, 5.0]), torch.tensor([1, 0]),
+    ...                                  torch.tensor([-50.0, -50.0]), 1, -50.0)
+    >>> e_next.tolist()
+    [5.5, 4.75]
+    """
+    if engagement.ndim != 1:
+        raise ValueError(f"engagement must be [R], got shape {list(engagement.shape)}")
+    runs = engagement.shape[0]
+    for name, x in (("action", action), ("param", param)):
+        if x.shape != (runs,):
+            raise ValueError(f"{name} must be [{runs}] like engagement, got shape {list(x.shape)}")
+    _check_target("a_star", a_star, runs)
+    _check_target("mu_star", mu_star, runs)
+    e = engagement
+    h = reengagement(param, mu_star, dynamics.sigma_star)
+    gain_up = (dynamics.e_max - e).mul_(dynamics.eta_up)  # E' = E + gain_up H where H >= 0
+    gain_down = (e - dynamics.e_min).mul_(dynamics.eta_down)  # E' = E + gain_down H where H < 0; a miss: E - gain_down
+    hit = torch.where(h >= 0, gain_up, gain_down).mul_(h).add_(e)
+    e_next = torch.where(action == a_star, hit, e - gain_down)
+    return e_next, engagement_reward(dynamics, e, e_next)
+
+
+def engagement_reward(dynamics: Dynamics, engagement: Tensor, e_next: Tensor) -> Tensor:
+    """The reward of a step from E to E': ``"paper"``: (1 - lam) E' + lam (E' - E); ``"code"``:
+    0.3 (E' - e_mid) / e_mid + 0.7 * 2 (E' - E), e_mid the middle of ``[e_min, e_max]``."""
+    if dynamics.reward == "paper":
+        return (1.0 - dynamics.lam) * e_next + dynamics.lam * (e_next - engagement)
+    mid = 0.5 * (dynamics.e_min + dynamics.e_max)
+    return 0.3 * (e_next - mid) / mid + 0.7 * 2.0 * (e_next - engagement)
 
 
 class EngagementTask(TensorEnv):
@@ -52,42 +155,35 @@ class EngagementTask(TensorEnv):
                  features: str = "bias", num_actions: int = 6, low: float = -100.0, high: float = 100.0,
                  e0: float = 5.0, e_min: float = 0.0, e_max: float = 10.0, eta_up: float = 0.1,
                  eta_down: float = 0.05, sigma_star: float = 10.0, lam: float = 0.7, switch_period: int = 1000,
-                 alternate: Sequence[Any] = ({"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}), schedule: Sequence[Any] | None = None,
-                 device: str | torch.device = "cpu"):
-        if reward not in REWARDS:
-            raise ValueError(f"env.reward must be one of {list(REWARDS)}, got {reward!r}")
-        if params not in PARAM_MODES:
-            raise ValueError(f"env.params must be one of {list(PARAM_MODES)}, got {params!r}")
-        if features not in FEATURES:
-            raise ValueError(f"env.features must be one of {sorted(FEATURES)}, got {features!r}")
-        if not e_min < e0 <= e_max or not e_min < e_max:
-            raise ValueError(f"env: need e_min < e0 <= e_max, got e_min={e_min}, e0={e0}, e_max={e_max}")
-        if not low < high:
-            raise ValueError(f"env: need low < high, got low={low}, high={high}")
-        if not isinstance(num_actions, int) or num_actions < 1:
-            raise ValueError(f"env.num_actions must be a positive integer, got {num_actions!r}")
-        if params == "grid" and grid_points < 2:
-            raise ValueError(f"env.grid_points must be >= 2, got {grid_points}")
-        if not 0.0 <= lam <= 1.0:
-            raise ValueError(f"env.lam must lie in [0, 1], got {lam}")
-        if eta_up < 0 or eta_down < 0:
-            raise ValueError(f"env.eta_up and env.eta_down must be >= 0, got {eta_up}, {eta_down}")
-        if sigma_star <= 0:
-            raise ValueError(f"env.sigma_star must be > 0, got {sigma_star}")
+                 alternate: Sequence[Any] = ({"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}),
+                 schedule: Sequence[Any] | None = None, device: str | torch.device = "cpu"):
+        runs = positive_int("runs", runs)
+        params = choice("env.params", params, PARAM_MODES)
+        features = choice("env.features", features, sorted(FEATURES))
+        self.dynamics = check_dynamics(e0, e_min, e_max, eta_up, eta_down, sigma_star, reward, lam)
+        low = number("env.low", low)
+        high = number("env.high", high, gt=low)
+        num_actions = positive_int("env.num_actions", num_actions)
+        grid_points = integer("env.grid_points", grid_points, ge=2, le=MAX_GRID_POINTS)
+        alternating = Schedule.alternating(alternate, switch_period, num_actions)  # checked even when unused
+        if schedule is None:
+            self.schedule = alternating
+        elif isinstance(schedule, Sequence) and not isinstance(schedule, str) and len(schedule):
+            self.schedule = Schedule.explicit(schedule, num_actions)
+        else:
+            raise ConfigError("env.schedule must be null (alternate every env.switch_period steps) or a non-empty "
+                              f"list of [start, action, param] entries, got {schedule!r}")
         self.runs = runs
         self.device = torch.device(device)
         self.space = ParamActionSpace.uniform(num_actions, 1, low, high, grid_points if params == "grid" else None)
         self.space = self.space.to(self.device)
-        if schedule:
-            self.schedule = Schedule.explicit(schedule, num_actions)
-        else:
-            self.schedule = Schedule.alternating(alternate, switch_period, num_actions)
-        self.reward_kind, self.lam = reward, lam
-        self.e0, self.e_min, self.e_max = e0, e_min, e_max
-        self.eta_up, self.eta_down, self.sigma_star = eta_up, eta_down, sigma_star
+        self.reward_kind, self.lam = self.dynamics.reward, self.dynamics.lam
+        self.e0, self.e_min, self.e_max = float(e0), self.dynamics.e_min, self.dynamics.e_max
+        self.eta_up, self.eta_down = self.dynamics.eta_up, self.dynamics.eta_down
+        self.sigma_star = self.dynamics.sigma_star
         self.feature = torch.tensor(FEATURES[features], device=self.device).expand(runs, -1)
         self.obs_dim = self.feature.shape[1]
-        self.engagement = torch.full((runs,), e0, device=self.device)
+        self.engagement = torch.full((runs,), self.e0, device=self.device)
         self.t = 0
         self._never = torch.zeros(runs, dtype=torch.bool, device=self.device)  # terminated = truncated: never
 
@@ -97,39 +193,37 @@ class EngagementTask(TensorEnv):
         return self.feature
 
     def optimal(self, t: int) -> tuple[int, float]:
-        """The optimal (0-based action, parameter) at step t."""
+        """The optimal (0-based action, parameter) at step t (:class:`~torchparam.envs.base.ScheduledTask`)."""
         return self.schedule.at(t)
 
-    def reengagement(self, param: Tensor, mu_star: float) -> Tensor:
-        """H(x) = 2 (exp(-(x - mu*)^2 / (2 sigma*^2)) - 0.5), in [-1, 1]."""
-        d = param - mu_star
-        return torch.exp(d.mul_(d).div_(-2.0 * self.sigma_star**2)).sub_(0.5).mul_(2.0)
+    def reengagement(self, param: Tensor, mu_star: float | Tensor) -> Tensor:
+        """H(x) = 2 (exp(-(x - mu*)^2 / (2 sigma*^2)) - 0.5), in [-1, 1] (see :func:`reengagement`)."""
+        return reengagement(param, mu_star, self.sigma_star)
 
     def step(self, action: ParamAction, generator: torch.Generator | None = None) -> StepResult:
         self.space.check(action.action, action.param, self.runs)
         result = self.respond(action, *self.schedule.at(self.t))
-        self.t += 1
+        self.advance(1)
         return result
 
     def respond(self, action: ParamAction, a_star: int | Tensor, mu_star: float | Tensor) -> StepResult:
         """The human's response to ``action`` when ``(a_star, mu_star)`` is optimal: :meth:`step` without
-        the checks and the clock (a compiled loop calls it with the schedule's values as tensors)."""
+        the action checks and the clock (:class:`~torchparam.envs.base.ScheduledTask`; a compiled loop calls
+        it with the schedule's values as tensors, then :meth:`advance`)."""
         x = self.space.clip(action.action, action.param)[:, 0]
         clipped = (x != action.param[:, 0]).to(x.dtype)  # out of bounds (or off the grid): counted, then clipped
-        e = self.engagement
-        h = self.reengagement(x, mu_star)
-        gain_up = (self.e_max - e).mul_(self.eta_up)  # E' = E + gain_up H where H >= 0
-        gain_down = (e - self.e_min).mul_(self.eta_down)  # E' = E + gain_down H where H < 0, E - gain_down on a miss
-        hit = torch.where(h >= 0, gain_up, gain_down).mul_(h).add_(e)
-        e_next = torch.where(action.action == a_star, hit, e - gain_down)
-        if self.reward_kind == "paper":
-            reward = (1.0 - self.lam) * e_next + self.lam * (e_next - e)
-        else:
-            mid = 0.5 * (self.e_min + self.e_max)
-            reward = 0.3 * (e_next - mid) / mid + 0.7 * 2.0 * (e_next - e)
+        e_next, reward = engagement_step(self.dynamics, self.engagement, action.action, x, a_star, mu_star)
         self.engagement = e_next
         return StepResult(self.feature, reward, self._never, self._never, self.feature,
                           {"engagement": e_next, "clipped": clipped})
+
+    def advance(self, k: int) -> None:
+        """Move the clock on by ``k`` steps: what :meth:`step` does after :meth:`respond` (``k = 1``).
+
+        Raises:
+            ConfigError: ``k`` is not an integer >= 0.
+        """
+        self.t += integer("advance: k", k, ge=0)
 
     def state_dict(self) -> dict[str, Tensor]:
         return {"engagement": self.engagement.clone(), "t": torch.tensor(self.t)}

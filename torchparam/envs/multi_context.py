@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from torchparam.envs.base import StepResult, TensorEnv
-from torchparam.envs.engagement import REWARDS
+from torchparam.checks import choice, integer, number
+from torchparam.envs.base import StepResult, TensorEnv, flag, positive_int
+from torchparam.envs.engagement import check_dynamics, engagement_step
 from torchparam.envs.schedule import Schedule
+from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 OBSERVATIONS = ("onehot", "features")
@@ -76,7 +78,7 @@ class MultiContextEngagement(TensorEnv):
         Other arguments are the engagement task's (see :class:`~torchparam.envs.engagement.EngagementTask`).
 
     Raises:
-        ValueError: a value is out of range; the message names the key.
+        ConfigError: a value is out of range; the message names the key, what was expected and what came.
 
     >>> env = MultiContextEngagement(runs=2, contexts=3)
     >>> env.reset().tolist()
@@ -91,44 +93,31 @@ class MultiContextEngagement(TensorEnv):
                  e0: float = 5.0, e_min: float = 0.0, e_max: float = 10.0, eta_up: float = 0.1,
                  eta_down: float = 0.05, sigma_star: float = 10.0, lam: float = 0.7,
                  device: str | torch.device = "cpu"):
-        def positive_int(name: str, value: Any) -> None:
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"env.{name} must be a positive integer, got {value!r}")
-
-        for name, value in (("contexts", contexts), ("feature_dim", feature_dim), ("context_period", context_period),
-                            ("switch_period", switch_period), ("num_actions", num_actions)):
-            positive_int(name, value)
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"env.observation must be one of {list(OBSERVATIONS)}, got {observation!r}")
-        if context_mode not in CONTEXT_MODES:
-            raise ValueError(f"env.context_mode must be one of {list(CONTEXT_MODES)}, got {context_mode!r}")
-        for name, value in (("e0", e0), ("e_min", e_min), ("e_max", e_max), ("low", low), ("high", high),
-                            ("sigma_star", sigma_star), ("lam", lam)):
-            if not math.isfinite(value):
-                raise ValueError(f"env.{name} must be a finite number, got {value!r}")
-        if not 0.0 <= context_prob <= 1.0:
-            raise ValueError(f"env.context_prob must lie in [0, 1], got {context_prob!r}")
-        if not feature_noise >= 0.0:
-            raise ValueError(f"env.feature_noise must be >= 0, got {feature_noise!r}")
-        if reward not in REWARDS:
-            raise ValueError(f"env.reward must be one of {list(REWARDS)}, got {reward!r}")
-        if not e_min < e0 <= e_max:
-            raise ValueError(f"env: need e_min < e0 <= e_max, got e_min={e_min}, e0={e0}, e_max={e_max}")
-        if not low < high:
-            raise ValueError(f"env: need low < high, got low={low}, high={high}")
-        if not 0.0 <= lam <= 1.0:
-            raise ValueError(f"env.lam must lie in [0, 1], got {lam}")
-        if not (0 <= eta_up <= 1 and 0 <= eta_down <= 1):  # larger steps would leave [e_min, e_max]
-            raise ValueError(f"env.eta_up and env.eta_down must lie in [0, 1], got {eta_up}, {eta_down}")
-        if not sigma_star > 0:
-            raise ValueError(f"env.sigma_star must be > 0, got {sigma_star}")
+        runs = positive_int("runs", runs)
+        contexts = positive_int("env.contexts", contexts)
+        feature_dim = positive_int("env.feature_dim", feature_dim)
+        context_period = positive_int("env.context_period", context_period)
+        num_actions = positive_int("env.num_actions", num_actions)
+        observation = choice("env.observation", observation, OBSERVATIONS)
+        context_mode = choice("env.context_mode", context_mode, CONTEXT_MODES)
+        feature_seed = integer("env.feature_seed", feature_seed)
+        feature_noise = number("env.feature_noise", feature_noise, ge=0)
+        context_prob = number("env.context_prob", context_prob, ge=0, le=1)
+        stagger = flag("env.stagger", stagger)
+        schedule_seed = integer("env.schedule_seed", schedule_seed)
+        self.dynamics = check_dynamics(e0, e_min, e_max, eta_up, eta_down, sigma_star, reward, lam)
+        low = number("env.low", low)
+        high = number("env.high", high, gt=low)
+        switch_period = positive_int("env.switch_period", switch_period)
         if alternate is None:
             tuples: Sequence[Any] = default_tuples(contexts, num_actions, schedule_seed)
-        else:
+        elif isinstance(alternate, Sequence) and not isinstance(alternate, str) and len(alternate) == contexts:
             tuples = list(alternate)
-            if len(tuples) != contexts:
-                raise ValueError(f"env.alternate must hold one list of (action, param) tuples per context "
-                                 f"({contexts}), got {len(tuples)}")
+        else:
+            got = f"{len(alternate)}" if isinstance(alternate, Sequence) and not isinstance(alternate, str) \
+                else repr(alternate)
+            raise ConfigError(f"env.alternate must be null or hold one list of (action, param) tuples per context "
+                              f"({contexts}), got {got}")
         self.schedules = [Schedule.alternating(t, switch_period, num_actions, where=f"env.alternate[{s}]")
                           for s, t in enumerate(tuples)]
         self.offsets = [(s * switch_period) // contexts if stagger else 0 for s in range(contexts)]
@@ -137,16 +126,17 @@ class MultiContextEngagement(TensorEnv):
         self.space = ParamActionSpace.uniform(num_actions, 1, low, high).to(self.device)
         self.observation, self.feature_noise = observation, float(feature_noise)
         self.context_mode, self.context_period, self.context_prob = context_mode, context_period, float(context_prob)
-        self.reward_kind, self.lam = reward, lam
-        self.e0, self.e_min, self.e_max = e0, e_min, e_max
-        self.eta_up, self.eta_down, self.sigma_star = eta_up, eta_down, sigma_star
+        self.reward_kind, self.lam = self.dynamics.reward, self.dynamics.lam
+        self.e0, self.e_min, self.e_max = float(e0), self.dynamics.e_min, self.dynamics.e_max
+        self.eta_up, self.eta_down = self.dynamics.eta_up, self.dynamics.eta_down
+        self.sigma_star = self.dynamics.sigma_star
         if observation == "onehot":
             self.features = torch.eye(contexts, device=self.device)
         else:
             g = torch.Generator().manual_seed(feature_seed)
             self.features = torch.randn(contexts, feature_dim, generator=g).to(self.device)
         self.obs_dim = self.features.shape[1]
-        self.engagement = torch.full((runs, contexts), e0, device=self.device)
+        self.engagement = torch.full((runs, contexts), self.e0, device=self.device)
         self.context = torch.zeros(runs, dtype=torch.long, device=self.device)
         self.t = 0
 
@@ -190,17 +180,7 @@ class MultiContextEngagement(TensorEnv):
         x = self.space.clip(action.action, action.param)[:, 0]
         clipped = (x != action.param[:, 0]).to(x.dtype)
         e = self.engagement[rows, s]
-        h = 2.0 * (torch.exp(-((x - mu_star) ** 2) / (2.0 * self.sigma_star**2)) - 0.5)
-        up = e + self.eta_up * (self.e_max - e) * h
-        down = e - self.eta_down * (self.e_min - e) * h
-        hit = torch.where(h >= 0, up, down)
-        miss = e + self.eta_down * (self.e_min - e)
-        e_next = torch.where(action.action == a_star, hit, miss)
-        if self.reward_kind == "paper":
-            reward = (1.0 - self.lam) * e_next + self.lam * (e_next - e)
-        else:
-            mid = 0.5 * (self.e_min + self.e_max)
-            reward = 0.3 * (e_next - mid) / mid + 0.7 * 2.0 * (e_next - e)
+        e_next, reward = engagement_step(self.dynamics, e, action.action, x, a_star, mu_star)
         self.engagement = self.engagement.clone()
         self.engagement[rows, s] = e_next
         info = {"engagement": e_next, "context": s.clone(), "context_action": a_star, "context_param": mu_star,

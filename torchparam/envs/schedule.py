@@ -2,30 +2,54 @@
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Mapping, Sequence
+import bisect
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+from torchparam.checks import integer, number
+from torchparam.envs.base import positive_int
+from torchparam.errors import ConfigError
 
 
 def parse_action(value: Any, num_actions: int, where: str) -> int:
-    """Read an action given as the paper's name (``"a6"``) or as a 0-based index (``5``)."""
+    """Read an action given as the paper's name (``"a6"``) or as a 0-based index (``5``).
+
+    Raises:
+        ConfigError: naming ``where``: not a name or an index, or outside the task's actions.
+    """
     if isinstance(value, str) and value.lower().startswith("a") and value[1:].isdigit():
         index = int(value[1:]) - 1
     elif isinstance(value, int) and not isinstance(value, bool):
         index = value
     else:
-        raise ValueError(f"{where}: an action is a name 'a1'..'a{num_actions}' or a 0-based index, got {value!r}")
+        raise ConfigError(f"{where} must be an action name 'a1'..'a{num_actions}' or a 0-based index, got {value!r}")
     if not 0 <= index < num_actions:
-        raise ValueError(f"{where}: action {value!r} is outside the task's {num_actions} actions (a1..a{num_actions})")
+        raise ConfigError(f"{where} must be one of a1..a{num_actions} (0-based 0..{num_actions - 1}): "
+                          f"action {value!r} is outside the task's {num_actions} actions")
     return index
 
 
-def _field(entry: Any, key: str, position: int, where: str) -> Any:
+def _fields(entry: Any, keys: tuple[str, ...], where: str) -> tuple[Any, ...]:
+    """The items of one entry, given as a mapping with exactly ``keys`` or a list of exactly that many items."""
+    form = "[" + ", ".join(keys) + "]"
     if isinstance(entry, Mapping):
-        if key not in entry:
-            raise ValueError(f"{where}: entry {dict(entry)} has no {key!r}")
-        return entry[key]
+        if set(entry) != set(keys):
+            raise ConfigError(f"{where} must be {form} or a mapping with exactly the keys {list(keys)}, got {entry!r}")
+        return tuple(entry[k] for k in keys)
     if isinstance(entry, Sequence) and not isinstance(entry, str):
-        return entry[position]
-    raise ValueError(f"{where}: an entry is a mapping or a list, got {entry!r}")
+        if len(entry) != len(keys):
+            raise ConfigError(f"{where} must be {form} ({len(keys)} items), got {list(entry)!r}")
+        return tuple(entry)
+    raise ConfigError(f"{where} must be {form} (a list or a mapping), got {entry!r}")
+
+
+def _entries(entries: Any, form: str, where: str) -> list[Any]:
+    if isinstance(entries, (str, Mapping)) or not isinstance(entries, Iterable):
+        raise ConfigError(f"{where} must be a non-empty list of {form} entries, got {entries!r}")
+    entries = list(entries)
+    if not entries:
+        raise ConfigError(f"{where} must be a non-empty list of {form} entries, got []")
+    return entries
 
 
 class Schedule:
@@ -39,40 +63,53 @@ class Schedule:
     ((1, -50.0), (5, 50.0))
     """
 
-    def __init__(self, starts: Sequence[int], actions: Sequence[int], params: Sequence[float], period: int | None = None):
+    def __init__(self, starts: Sequence[int], actions: Sequence[int], params: Sequence[float],
+                 period: int | None = None):
         self.starts, self.actions, self.params = list(starts), list(actions), [float(p) for p in params]
         self.period = period
 
     @classmethod
-    def explicit(cls, entries: Iterable[Any], num_actions: int, where: str = "env.schedule") -> "Schedule":
-        entries = list(entries)
-        if not entries:
-            raise ValueError(f"{where}: needs at least one (start, action, param) entry, got none")
-        starts = [int(_field(e, "start", 0, where)) for e in entries]
-        actions = [parse_action(_field(e, "action", 1, where), num_actions, where) for e in entries]
-        params = [float(_field(e, "param", 2, where)) for e in entries]
+    def explicit(cls, entries: Iterable[Any], num_actions: int, where: str = "env.schedule") -> Schedule:
+        """Phases from ``(start, action, param)`` entries: the first starts at step 0, starts increase strictly.
+
+        Raises:
+            ConfigError: naming the entry (``env.schedule[2]``) and the item that cannot work.
+        """
+        starts, actions, params = [], [], []
+        for i, entry in enumerate(_entries(entries, "[start, action, param]", where)):
+            start, action, param = _fields(entry, ("start", "action", "param"), f"{where}[{i}]")
+            starts.append(integer(f"{where}[{i}].start", start, ge=0))
+            actions.append(parse_action(action, num_actions, f"{where}[{i}].action"))
+            params.append(number(f"{where}[{i}].param", param))
         if starts[0] != 0:
-            raise ValueError(f"{where}: the first entry must start at step 0, got {starts[0]}")
-        if any(b <= a for a, b in zip(starts, starts[1:])):
-            raise ValueError(f"{where}: start steps must increase strictly, got {starts}")
+            raise ConfigError(f"{where}[0].start must be 0 (the first entry must start at step 0), got {starts[0]}")
+        for i in range(1, len(starts)):
+            if starts[i] <= starts[i - 1]:
+                raise ConfigError(f"{where}[{i}].start must be > {starts[i - 1]} (start steps must increase "
+                                  f"strictly), got {starts[i]}")
         return cls(starts, actions, params)
 
     @classmethod
-    def alternating(cls, tuples: Iterable[Any], period: int, num_actions: int, where: str = "env.alternate") -> "Schedule":
-        tuples = list(tuples)
-        if not tuples:
-            raise ValueError(f"{where}: needs at least one (action, param) tuple, got none")
-        if not isinstance(period, int) or period < 1:
-            raise ValueError(f"env.switch_period must be a positive integer, got {period!r}")
-        actions = [parse_action(_field(e, "action", 0, where), num_actions, where) for e in tuples]
-        params = [float(_field(e, "param", 1, where)) for e in tuples]
-        return cls([i * period for i in range(len(tuples))], actions, params, period=period)
+    def alternating(cls, tuples: Iterable[Any], period: int, num_actions: int,
+                    where: str = "env.alternate") -> Schedule:
+        """Phases of ``period`` steps cycling through ``(action, param)`` tuples.
+
+        Raises:
+            ConfigError: naming the tuple (``env.alternate[1]``) or ``env.switch_period``.
+        """
+        period = positive_int("env.switch_period", period)
+        actions, params = [], []
+        for i, entry in enumerate(_entries(tuples, "[action, param]", where)):
+            action, param = _fields(entry, ("action", "param"), f"{where}[{i}]")
+            actions.append(parse_action(action, num_actions, f"{where}[{i}].action"))
+            params.append(number(f"{where}[{i}].param", param))
+        return cls([i * period for i in range(len(actions))], actions, params, period=period)
 
     def phase(self, t: int) -> int:
         """Index of the phase that holds at step t (counting every repetition of a cycle)."""
         if self.period is not None:
             return t // self.period
-        return max(i for i, s in enumerate(self.starts) if s <= t)
+        return bisect.bisect_right(self.starts, t) - 1  # the last start <= t
 
     def at(self, t: int) -> tuple[int, float]:
         """The optimal (0-based action, parameter) at step t."""
@@ -83,7 +120,10 @@ class Schedule:
 
     def switch_steps(self, steps: int) -> list[int]:
         """Steps in ``(0, steps)`` at which the optimal tuple changes."""
-        candidates = range(self.period, steps, self.period) if self.period else [s for s in self.starts if 0 < s < steps]
+        if self.period:
+            candidates: Iterable[int] = range(self.period, steps, self.period)
+        else:
+            candidates = [s for s in self.starts if 0 < s < steps]
         return [t for t in candidates if self.at(t) != self.at(t - 1)]
 
     def phases(self, steps: int) -> list[tuple[int, int]]:

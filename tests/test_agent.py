@@ -113,8 +113,8 @@ def test_act_samples_softmax_action_and_gaussian_parameter_around_theta():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"gamma": 1.5}, "agent.gamma must lie in"),
-    ({"alpha_q": -0.1}, "agent.alpha_q must be >= 0"),
+    ({"gamma": 1.5}, r"agent.gamma must be a finite number in \[0, 1\], got 1.5"),
+    ({"alpha_q": -0.1}, "agent.alpha_q must be a finite number >= 0, got -0.1"),
     ({"actor_rule": "sometimes"}, "agent.actor_rule must be one of"),
     ({"theta_init": "middle"}, "agent.theta_init must be a number or 'uniform'"),
 ])

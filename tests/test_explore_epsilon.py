@@ -107,7 +107,8 @@ def test_epsilon_state_lives_in_buffers_and_moves_with_to():
 
 
 @pytest.mark.parametrize("key,value,match", [
-    ("eps_start", 1.5, "explorer.eps_start must be in"), ("eps_end", -0.1, "explorer.eps_end"),
+    ("eps_start", 1.5, r"explorer.eps_start must be a finite number in \[0, 1\], got 1.5"),
+    ("eps_end", -0.1, "explorer.eps_end"),
     ("anneal_steps", -1, "explorer.anneal_steps"), ("mode", "boltzmann", "explorer.mode"),
     ("beta", float("nan"), "explorer.beta"), ("sigma", -1.0, "explorer.sigma"),
 ])

@@ -157,7 +157,8 @@ def test_kalman_state_lives_in_buffers_and_moves_with_to():
 
 
 @pytest.mark.parametrize("key,value,match", [
-    ("beta", -1.0, "explorer.beta must be >= 0"), ("nu", float("nan"), "explorer.nu"), ("phi", -2.0, "explorer.phi"),
+    ("beta", -1.0, "explorer.beta must be a finite number >= 0"), ("nu", float("nan"), "explorer.nu"),
+    ("phi", -2.0, "explorer.phi"),
     ("sigma_zero", 30.0, "explorer.sigma_zero"), ("states", 0, "explorer.states"), ("gamma", 1.5, "explorer.gamma"),
     ("eta", -1.0, "explorer.eta"), ("weights", "fancy", "explorer.weights"), ("clamp", float("nan"), "explorer.clamp"),
 ])

@@ -195,7 +195,8 @@ def test_meta_without_noise_draws_nothing():
 
 
 @pytest.mark.parametrize("key,value,match", [
-    ("tau1", 0.0, "explorer.tau1 must be > 0, got 0"), ("tau2", -1.0, "explorer.tau2"), ("mu", -0.1, "explorer.mu"),
+    ("tau1", 0.0, "explorer.tau1 must be a finite number > 0, got 0.0"), ("tau2", -1.0, "explorer.tau2"),
+    ("mu", -0.1, "explorer.mu"),
     ("g", float("nan"), "explorer.g"), ("sigma_zero", 25.0, "explorer.sigma_zero"), ("noise", -1.0, "explorer.noise"),
     ("noise_hold", 0, "explorer.noise_hold"), ("reading", "both", "explorer.reading"),
     ("long_average", "rr", "explorer.long_average"), ("clamp", float("nan"), "explorer.clamp"),

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import ClassVar, NamedTuple
 
 import torch
 from torch import Tensor, nn
 
+from torchparam.checks import Choice, Number, check_buffer, hparams_of, number, register_hparams
+from torchparam.errors import ConfigError
 from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import actor_step, q_learning_error, run_index, td_error
 from torchparam.nets import NORMALIZE, STEPS, Actor, Critic, QHead, RunNormalizer
@@ -40,8 +42,8 @@ class ParamActorCritic(nn.Module):
         runs: R.
         obs_dim: size of the observation vector.
         space: the parameterized action space.
-        gamma: discount.
-        alpha_q, alpha_critic, alpha_actor: learning rates.
+        gamma: discount, in [0, 1].
+        alpha_q, alpha_critic, alpha_actor: learning rates (finite, >= 0).
         actor_rule: ``"delta"`` or ``"cacla"``.
         hidden: hidden layer sizes of all three networks; empty for linear (tabular) ones.
         activation: activation of hidden layers.
@@ -72,6 +74,10 @@ class ParamActorCritic(nn.Module):
     torch.Size([2, 6, 1])
     """
 
+    #: Per-run hyper-parameters: ``[R]`` buffer name -> check (see :mod:`torchparam.checks`); a sweep may set these.
+    HPARAMS: ClassVar[dict[str, Number]] = {"gamma": Number(ge=0, le=1), "alpha_q": Number(ge=0),
+                                            "alpha_critic": Number(ge=0), "alpha_actor": Number(ge=0)}
+
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, gamma: float = 0.7,
                  alpha_q: float = 0.6, alpha_critic: float = 0.6, alpha_actor: float = 0.6,
                  actor_rule: str = "delta", hidden: Sequence[int] = (), activation: str = "tanh",
@@ -80,31 +86,19 @@ class ParamActorCritic(nn.Module):
                  normalize: str = "none", theta_bound: str = "none", actor_error: str = "td", step: str = "plain"):
         super().__init__()
         for name, value in (("init_scale", init_scale), ("out_init_scale", out_init_scale)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"agent.{name} must be a finite number >= 0, got {value!r}")
-        if step not in STEPS:
-            raise ValueError(f"agent.step must be one of {list(STEPS)}, got {step!r}")
-        if actor_error not in ACTOR_ERRORS:
-            raise ValueError(f"agent.actor_error must be one of {list(ACTOR_ERRORS)}, got {actor_error!r}")
-        if normalize not in NORMALIZE:
-            raise ValueError(f"agent.normalize must be one of {list(NORMALIZE)}, got {normalize!r}")
-        if theta_bound not in THETA_BOUNDS:
-            raise ValueError(f"agent.theta_bound must be one of {list(THETA_BOUNDS)}, got {theta_bound!r}")
+            number(f"agent.{name}", value, ge=0)
+        Choice(STEPS)("agent.step", step)
+        Choice(ACTOR_ERRORS)("agent.actor_error", actor_error)
+        Choice(NORMALIZE)("agent.normalize", normalize)
+        Choice(THETA_BOUNDS)("agent.theta_bound", theta_bound)
         if theta_bound == "tanh" and space.grid is not None:
-            raise ValueError("agent.theta_bound=tanh needs continuous parameters, got a grid space")
-        for name, value in (("alpha_q", alpha_q), ("alpha_critic", alpha_critic), ("alpha_actor", alpha_actor)):
-            if value < 0:
-                raise ValueError(f"agent.{name} must be >= 0, got {value}")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"agent.gamma must lie in [0, 1], got {gamma}")
-        if actor_rule not in ACTOR_RULES:
-            raise ValueError(f"agent.actor_rule must be one of {list(ACTOR_RULES)}, got {actor_rule!r}")
+            raise ConfigError("agent.theta_bound=tanh needs continuous parameters, got a grid space")
+        Choice(ACTOR_RULES)("agent.actor_rule", actor_rule)
         k, p = space.num_actions, space.num_params
         self.space, self.actor_rule, self.actor_error = space, actor_rule, actor_error
         # hyper-parameters are [R] buffers, so one process can run a different setting in every run
-        for name, value in (("gamma", gamma), ("alpha_q", alpha_q), ("alpha_critic", alpha_critic),
-                            ("alpha_actor", alpha_actor)):
-            self.register_buffer(name, torch.full((runs,), float(value)))
+        register_hparams(self, runs, "agent", gamma=gamma, alpha_q=alpha_q, alpha_critic=alpha_critic,
+                         alpha_actor=alpha_actor)
         net = dict(hidden=tuple(hidden), activation=activation, init_scale=init_scale, grad=grad, generator=generator,
                    init=init, out_init_scale=out_init_scale, step=step)
         self.qhead = QHead(runs, obs_dim, k, **net)
@@ -113,6 +107,16 @@ class ParamActorCritic(nn.Module):
         self.actor = Actor(runs, obs_dim, k, p, offset=self._theta_offset(runs, theta_init, generator), bounds=bounds,
                            **net)
         self.normalizer = RunNormalizer(runs, obs_dim) if normalize == "running" else None
+        self.check_hparams()
+
+    def check_hparams(self) -> None:
+        """Check every declared hyper-parameter buffer run by run (the constructor and a run-axis sweep call it).
+
+        Raises:
+            ConfigError: naming the key (``agent.NAME``), what was expected and the first bad run.
+        """
+        for name, check in hparams_of(self).items():
+            check_buffer(f"agent.{name}", getattr(self, name), check)
 
     def _theta_offset(self, runs: int, theta_init: float | str, generator: torch.Generator | None) -> Tensor:
         low, high = self.space.low.cpu(), self.space.high.cpu()
@@ -120,10 +124,11 @@ class ParamActorCritic(nn.Module):
             u = torch.rand((runs, *low.shape), generator=generator)
             return (low + u * (high - low)).reshape(runs, -1)
         if isinstance(theta_init, str):
-            raise ValueError(f"agent.theta_init must be a number or 'uniform', got {theta_init!r}")
-        return torch.full((runs, low.numel()), float(theta_init))
+            raise ConfigError(f"agent.theta_init must be a number or 'uniform', got {theta_init!r}")
+        return torch.full((runs, low.numel()), number("agent.theta_init", theta_init))
 
-    def act(self, obs: Tensor, explorer: ExplorationModule, generator: torch.Generator | None) -> tuple[Decision, Tensor]:
+    def act(self, obs: Tensor, explorer: ExplorationModule,
+            generator: torch.Generator | None) -> tuple[Decision, Tensor]:
         """Choose an action per run; returns the decision and the actor's ``theta`` [R, K, P] it used."""
         x = self.features(obs)
         theta = self.actor(x)

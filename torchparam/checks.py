@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -39,16 +41,16 @@ class Number:
     torchparam.errors.ConfigError: explorer.beta must be a finite number >= 0, got -1
     """
 
-    ge: float | None = None
+    ge: float | None = None  # bounds: x >= ge, x > gt, x <= le, x < lt
     gt: float | None = None
     le: float | None = None
     lt: float | None = None
     integer: bool = False
-    finite: bool = True
+    finite: bool = True  # False: +-inf allowed (NaN never is)
 
     @property
     def expected(self) -> str:
-        kind = "an integer" if self.integer else "a finite number" if self.finite else "a number (not NaN)"
+        kind = "an integer" if self.integer else "a finite number" if self.finite else "a number"  # never NaN
         low = (self.ge, "[") if self.ge is not None else (self.gt, "(") if self.gt is not None else None
         high = (self.le, "]") if self.le is not None else (self.lt, ")") if self.lt is not None else None
         if low and high:
@@ -114,8 +116,21 @@ def choice(key: str, value: Any, options: Sequence[str]) -> str:
 
 
 def optional(check: Number | Choice, key: str, value: Any) -> Any:
-    """``None`` as it is, anything else through ``check``."""
-    return None if value is None else check(key, value)
+    """``None`` as it is, anything else through ``check`` (the message then says null was allowed too).
+
+    >>> optional(Number(gt=0, finite=False), "explorer.clamp", None) is None
+    True
+    >>> optional(Number(gt=0, finite=False), "explorer.clamp", float("-inf"))
+    Traceback (most recent call last):
+    ...
+    torchparam.errors.ConfigError: explorer.clamp must be null or a number > 0, got -inf
+    """
+    if value is None:
+        return None
+    try:
+        return check(key, value)
+    except ConfigError:
+        raise ConfigError(f"{key} must be null or {check.expected}, got {value!r}") from None
 
 
 def hparams_of(module: nn.Module) -> Mapping[str, Number]:
@@ -140,15 +155,57 @@ def register_hparams(module: nn.Module, runs: int, prefix: str, **values: Any) -
 
 
 def check_buffer(key: str, values: Tensor, check: Number) -> None:
-    """Every entry of an ``[R]`` buffer meets ``check`` (after a sweep wrote it); names the first bad run."""
-    bad = [i for i, x in enumerate(values.tolist()) if not _passes(check, x)]
-    if bad:
-        raise ConfigError(f"{key} must be {check.expected}, got {values[bad[0]].item()!r} in run {bad[0]}")
+    """Every entry of an ``[R]`` buffer meets ``check`` (after a sweep wrote it); names the first bad run.
+
+    One pass on the device and one host synchronisation, whatever R.
+
+    >>> check_buffer("explorer.tau1", torch.tensor([3.0, 0.0]), Number(gt=0))
+    Traceback (most recent call last):
+    ...
+    torchparam.errors.ConfigError: explorer.tau1 must be a finite number > 0, got 0.0 in run 1
+    """
+    x = values.detach().reshape(-1).double()
+    bad = torch.isnan(x)
+    if check.finite or check.integer:
+        bad |= torch.isinf(x)
+    if check.integer:
+        bad |= torch.isfinite(x) & (x != torch.round(x))
+    for bound, fails in ((check.ge, x.lt), (check.gt, x.le), (check.le, x.gt), (check.lt, x.ge)):
+        if bound is not None:
+            bad |= fails(bound)
+    if bool(bad.any()):
+        run = int(bad.nonzero()[0, 0])
+        raise ConfigError(f"{key} must be {check.expected}, got {values.reshape(-1)[run].item()!r} in run {run}")
 
 
-def _passes(check: Number, x: float) -> bool:
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine, or None where the system does not say."""
     try:
-        check("", x)
-    except ConfigError:
-        return False
-    return True
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_fits_memory(key: str, value: Any, nbytes: int, what: str, limit: int | None = None) -> None:
+    """Refuse a setting whose tables (``nbytes``) cannot fit in memory, before anything is allocated.
+
+    Allocating them would otherwise run until the kernel kills the process, with no message.
+
+    Args:
+        key: the config key that sets the size (``"explorer.states"``).
+        value: its value, for the message.
+        nbytes: bytes the tables would take.
+        what: what they are, for the message (``"3 tables [R=2, S, K=6] of float32"``).
+        limit: bytes allowed; default the machine's physical memory (no check where it is unknown).
+
+    >>> check_fits_memory("explorer.states", 10**9, 24 * 10**9, "tables", limit=16 * 10**9)
+    Traceback (most recent call last):
+    ...
+    torchparam.errors.ConfigError: explorer.states=1000000000 needs 24.0 GB for tables, more than the limit (16.0 GB)
+    """
+    name = "the limit"
+    if limit is None:
+        limit, name = physical_memory(), "this machine's physical memory"
+    if limit is not None and nbytes > limit:
+        raise ConfigError(f"{key}={value!r} needs {nbytes / 1e9:.1f} GB for {what}, more than {name} "
+                          f"({limit / 1e9:.1f} GB)")

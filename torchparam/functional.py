@@ -1,9 +1,10 @@
-"""Pure tensor maths of the method, with shape checks: TD errors, softmax choice, CACLA steps, random draws."""
+"""Pure tensor maths of the method, with shape checks: TD errors, softmax choice, CACLA steps, meta-learning, draws."""
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -104,7 +105,7 @@ class Draw(NamedTuple):
     high: int | None = None
 
 
-def draw(kind: str, shape: Sequence[int], generator: torch.Generator | "Drawn" | None, *,
+def draw(kind: str, shape: Sequence[int], generator: torch.Generator | Drawn | None, *,
          dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
          high: int | None = None) -> Tensor:
     """One random tensor: ``"exponential"`` (Exp(1)), ``"normal"`` (N(0, 1)), ``"uniform"`` ([0, 1)) or
@@ -224,3 +225,93 @@ def one_hot_coefficient(index: Tensor, value: Tensor, size: int) -> Tensor:
     out = torch.zeros(index.shape[0], size, dtype=value.dtype, device=value.device)
     out[run_index(index.shape[0], index.device), index] = value
     return out
+
+
+def meta_update(reward: Tensor, r_short: Tensor, r_long: Tensor, m: Tensor, tau1: Tensor, tau2: Tensor, mu: Tensor,
+                *, filter_r: Tensor | bool = False, integrated: Tensor | bool = True,
+                gain: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """One step of the meta-learner of Khamassi & Tzafestas (2016), eq. 5-6: the averages and m after a reward.
+
+    ::
+
+        r_short' = r_short + (r - r_short) / tau1
+        r_long'  = r_long + (u - r_long) / tau2          u = r_short' (paper), or r where filter_r
+        m'       = m + mu (r_short' - r_long') gain      where integrated (gain 1 unless given)
+                 = mu (r_short' - r_long')               elsewhere (the paper's direct reading)
+
+    Args:
+        reward, r_short, r_long, m: ``[R]`` (or any one shape shared by all inputs).
+        tau1, tau2, mu: time constants and meta learning rate, the same shape.
+        filter_r: where the long average filters r instead of r_short: a bool tensor of that shape, or
+            a bool for every run (which saves the selection).
+        integrated: where m integrates (else it is set): a bool tensor or a bool for every run.
+        gain: multiplies the integrated step (the Schweighofer-Doya perturbation), or None.
+
+    Returns:
+        New tensors ``(r_short', r_long', m')``; the inputs are not written.
+
+    >>> one = torch.ones(1)
+    >>> meta_update(one, 0 * one, 0 * one, 0 * one, 2 * one, 4 * one, one)
+    (tensor([0.5000]), tensor([0.1250]), tensor([0.3750]))
+    """
+    shape = tuple(reward.shape)
+    for name, x in (("r_short", r_short), ("r_long", r_long), ("m", m), ("tau1", tau1), ("tau2", tau2), ("mu", mu)):
+        _check(name, x, shape)
+    for name, flag in (("filter_r", filter_r), ("integrated", integrated), ("gain", gain)):
+        if isinstance(flag, Tensor):
+            _check(name, flag, shape)
+    r_short = r_short + (reward - r_short) / tau1
+    if isinstance(filter_r, Tensor):
+        filtered = torch.where(filter_r, reward, r_short)
+    else:
+        filtered = reward if filter_r else r_short
+    r_long = r_long + (filtered - r_long) / tau2
+    change = mu * (r_short - r_long)
+    learned = change if gain is None else change * gain
+    if isinstance(integrated, Tensor):
+        m = torch.where(integrated, m + learned, change)
+    else:
+        m = m + learned if integrated else change
+    return r_short, r_long, m
+
+
+def affine_beta(m: Tensor, slope: Tensor, b0: Tensor) -> Tensor:
+    """F of the meta-learner: ``beta = max(0, slope * m + b0)``, ``[R]``.
+
+    Args:
+        m: ``[R]`` meta-parameters.
+        slope, b0: ``[R]`` slope (>= 0) and offset (beta at m = 0).
+    """
+    _check("slope", slope, tuple(m.shape))
+    _check("b0", b0, tuple(m.shape))
+    return (slope * m + b0).clamp(min=0.0)
+
+
+def sigmoid_width(x: Tensor, sigma_max: Tensor, sigma_zero: Tensor, shift: Tensor | None = None) -> Tensor:
+    """G of the meta-learner: ``sigma_max / (1 + (sigma_max / sigma_zero - 1) * exp(x))``, without overflow.
+
+    It falls from ``sigma_max`` (x -> -inf) through ``sigma_zero`` (x = 0) to 0 (x -> +inf).
+
+    Args:
+        x: ``[R]`` or ``[R, K]`` argument (the meta-parameter times the gain).
+        sigma_max: ``[R]`` ceiling.
+        sigma_zero: ``[R]`` value at 0, in ``(0, sigma_max]``.
+        shift: ``width_shift(sigma_max, sigma_zero)`` if already computed.
+
+    >>> two = torch.full((1,), 2.0)
+    >>> sigmoid_width(torch.zeros(1), 10 * two, two)
+    tensor([2.])
+    """
+    runs = (x.shape[0],) if x.ndim else ()
+    _check("sigma_max", sigma_max, runs)
+    _check("sigma_zero", sigma_zero, runs)
+    if shift is None:
+        shift = width_shift(sigma_max, sigma_zero)
+    if x.ndim == 2:
+        sigma_max, shift = sigma_max[:, None], shift[:, None]
+    return sigma_max * torch.sigmoid(-(x + shift))
+
+
+def width_shift(sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
+    """``log(sigma_max / sigma_zero - 1)``, the shift of :func:`sigmoid_width` (-inf when G is constant)."""
+    return torch.log(sigma_max / sigma_zero - 1.0)

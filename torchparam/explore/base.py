@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 from torch import Tensor, nn
 
+from torchparam.checks import Number, check_buffer, hparams_of, optional
+from torchparam.errors import ConfigError
 from torchparam.functional import run_index, sample_categorical
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -56,7 +58,46 @@ class ExplorationModule(nn.Module):
     :meth:`observe`. :meth:`act` samples the discrete action from the softmax and its parameters
     from a Gaussian around the actor's ``theta``; override it for other distributions.
     :meth:`stats` returns per-run tensors to log, keyed by TensorBoard tag.
+
+    A subclass declares its per-run hyper-parameters once, in :attr:`HPARAMS`, registers them in
+    its constructor with :func:`torchparam.checks.register_hparams` (prefix ``"explorer"``) and
+    ends it with :meth:`check_hparams`; a run-axis sweep may then set exactly those buffers.
+
+    >>> class Greedy(ExplorationModule):
+    ...     def forward(self, obs, q):
+    ...         beta = torch.full((q.shape[0],), 1e3)
+    ...         return Exploration(beta[:, None] * q, torch.ones(*q.shape, 1), beta)
+    >>> Greedy()(torch.ones(2, 1), torch.tensor([[0.0, 1.0], [2.0, 0.0]])).logits.argmax(-1)
+    tensor([1, 0])
     """
+
+    #: Per-run hyper-parameters: the name of an ``[R]`` float buffer -> the check every value of it meets.
+    #: State buffers (running averages, counters) are not hyper-parameters and are not declared.
+    HPARAMS: ClassVar[dict[str, Number]] = {}
+
+    def check_hparams(self) -> None:
+        """Check every declared hyper-parameter buffer run by run, then the relations between them.
+
+        The constructor calls it, and a run-axis sweep calls it again after writing its values into
+        the buffers. Subclasses with relations (``sigma_zero <= sigma_max``) extend it.
+
+        Raises:
+            ConfigError: naming the key (``explorer.NAME``), what was expected and the first bad run.
+        """
+        for name, check in hparams_of(self).items():
+            check_buffer(f"explorer.{name}", getattr(self, name), check)
+
+    def check_q(self, q: Tensor) -> None:
+        """Refuse action values ``q`` that are not ``[R, num_actions]`` (a shape check: no host synchronisation).
+
+        Raises:
+            ConfigError: naming the number of actions the explorer was built for and the number in ``q``.
+        """
+        k = getattr(self, "num_actions", None)
+        if q.ndim != 2 or (k is not None and q.shape[1] != k):
+            raise ConfigError(f"explorer={type(self).__name__} was built for num_actions={k}, but q has shape "
+                              f"{list(q.shape)}" + (f" ({q.shape[1]} actions)" if q.ndim == 2 else "")
+                              + "; build it with the task's number of actions")
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:  # pragma: no cover - interface
         raise NotImplementedError
@@ -114,10 +155,21 @@ def derived(module: nn.Module, key: str, compute, *tensors: Tensor):
     return value
 
 
-def per_run(value: float, runs: int, name: str, positive: bool = True) -> Tensor:
-    """A constant as an ``[R]`` buffer, checked."""
-    if positive and not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    if not positive and value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
-    return torch.full((runs,), float(value))
+def copy_derived(source: nn.Module, target: nn.Module) -> None:
+    """Copy the :func:`derived` values of every submodule of ``source`` onto the matching one of ``target``.
+
+    ``target`` and ``source`` must have the same module tree (``source`` a deep copy of ``target``,
+    for example, that ran a dry step): a compiled step then reuses what the dry run derived from
+    the buffers instead of deriving it again while tracing.
+    """
+    for real, dry in zip(target.modules(), source.modules(), strict=True):
+        real.__dict__.setdefault("_derived", {}).update(dry.__dict__.get("_derived", {}))
+
+
+#: The check of the logit clamp of every explorer: null, or a number > 0 (inf: no clamp either).
+CLAMP = Number(gt=0, finite=False)
+
+
+def check_clamp(clamp: Any) -> float | None:
+    """``explorer.clamp`` checked: ``None`` or a number > 0 (with -inf every probability would be NaN)."""
+    return optional(CLAMP, "explorer.clamp", clamp)

@@ -7,8 +7,8 @@ import math
 import torch
 from torch import Tensor
 
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule
-from torchparam.explore.meta import _check_clamp, _per_run
+from torchparam.checks import Choice, Number, register_hparams
+from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, check_clamp
 from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, draw, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -41,14 +41,14 @@ class EpsilonExplorer(ExplorationModule):
         runs: R.
         num_actions, num_params: K and P of the action space.
         eps_start, eps_end: epsilon at decision 0 and after annealing, in [0, 1].
-        anneal_steps: decisions over which epsilon goes from eps_start to eps_end (>= 0).
+        anneal_steps: decisions over which epsilon goes from eps_start to eps_end (an integer >= 0).
         mode: ``"greedy"`` or ``"softmax"`` exploitation.
         beta: inverse temperature of the softmax mode (>= 0).
         sigma: Gaussian width of exploiting parameters (>= 0; 0 executes theta itself).
         clamp: upper bound on ``beta * Q``; ``None`` disables it.
 
     Raises:
-        ValueError: If a value is out of range; the message names the config key.
+        ConfigError: If a value is out of range (``clamp`` must be null or > 0); the message names the config key.
 
     >>> import torch
     >>> ex = EpsilonExplorer(runs=1, num_actions=4, num_params=1, eps_start=0.4, anneal_steps=0, eps_end=0.4)
@@ -56,24 +56,21 @@ class EpsilonExplorer(ExplorationModule):
     tensor([[0.1000, 0.7000, 0.1000, 0.1000]])
     """
 
+    HPARAMS = {"eps_start": Number(ge=0, le=1), "eps_end": Number(ge=0, le=1), "beta": Number(ge=0),
+               "sigma": Number(ge=0), "anneal_steps": Number(integer=True, ge=0)}
+
     def __init__(self, runs: int, num_actions: int, num_params: int, *, eps_start: float = 1.0,
                  eps_end: float = 0.1, anneal_steps: int = 1000, mode: str = "greedy", beta: float = 4.0,
                  sigma: float = 0.0, clamp: float | None = LOGIT_CLAMP):
         super().__init__()
-        if mode not in MODES:
-            raise ValueError(f"explorer.mode must be one of {list(MODES)}, got {mode!r}")
-        if isinstance(anneal_steps, bool) or not isinstance(anneal_steps, int) or anneal_steps < 0:
-            raise ValueError(f"explorer.anneal_steps must be an integer >= 0, got {anneal_steps!r}")
-        unit = (lambda x: 0 <= x <= 1, "in [0, 1]")
-        for name, value, (check, expected) in (("eps_start", eps_start, unit), ("eps_end", eps_end, unit),
-                                               ("beta", beta, (lambda x: x >= 0, ">= 0")),
-                                               ("sigma", sigma, (lambda x: x >= 0, ">= 0"))):
-            self.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
-        self.register_buffer("anneal_steps", torch.full((runs,), float(anneal_steps)))
+        Choice(MODES)("explorer.mode", mode)
+        self.clamp = check_clamp(clamp)
+        register_hparams(self, runs, "explorer", eps_start=eps_start, eps_end=eps_end, beta=beta, sigma=sigma,
+                         anneal_steps=anneal_steps)
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))
         self.register_buffer("epsilon", self.eps_start.clone())  # the epsilon of the last decision
         self.num_actions, self.num_params, self.mode = num_actions, num_params, mode
-        self.clamp = _check_clamp(clamp)
+        self.check_hparams()
 
     def epsilon_now(self) -> Tensor:
         """Epsilon of the next decision, ``[R]``."""
@@ -91,6 +88,7 @@ class EpsilonExplorer(ExplorationModule):
         return torch.full_like(self.beta, math.inf) if self.mode == "greedy" else self.beta
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        self.check_q(q)
         eps = self.epsilon_now().to(q.dtype)[:, None]
         probs = eps / q.shape[1] + (1.0 - eps) * self._exploit_probs(q)
         sigma = self.sigma.view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
@@ -100,6 +98,7 @@ class EpsilonExplorer(ExplorationModule):
     def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
             generator: torch.Generator | None) -> Decision:
         """Draw explore-or-exploit per run, then the action and its parameters (see the class docstring)."""
+        self.check_q(q)
         runs, k, dev = q.shape[0], q.shape[1], q.device
         eps = self.epsilon_now()
         explore = draw("uniform", (runs,), generator, device=dev) < eps.to(dev)

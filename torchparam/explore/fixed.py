@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 from torch import Tensor
 
-from torchparam.explore.base import Exploration, ExplorationModule, per_run
+from torchparam.checks import Number, register_hparams
+from torchparam.explore.base import Exploration, ExplorationModule, check_clamp
 from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
 
 
@@ -19,9 +18,12 @@ class FixedExplorer(ExplorationModule):
     Args:
         runs: R.
         num_actions, num_params: K and P of the action space.
-        beta: inverse temperature (>= 0).
-        sigma: Gaussian width of every action's parameters (> 0).
-        clamp: upper bound on ``beta * Q`` (the authors' code uses 700); ``None`` disables it.
+        beta: inverse temperature (finite, >= 0).
+        sigma: Gaussian width of every action's parameters (finite, > 0).
+        clamp: upper bound on ``beta * Q`` (> 0; the authors' code uses 700); ``None`` or ``inf`` disables it.
+
+    Raises:
+        ConfigError: If a value is out of range; the message names the config key.
 
     >>> import torch
     >>> ex = FixedExplorer(runs=2, num_actions=3, num_params=1, beta=4.0, sigma=20.0)
@@ -29,15 +31,17 @@ class FixedExplorer(ExplorationModule):
     torch.Size([2, 3, 1])
     """
 
+    HPARAMS = {"beta": Number(ge=0), "sigma": Number(gt=0)}
+
     def __init__(self, runs: int, num_actions: int, num_params: int, *, beta: float = 4.0, sigma: float = 19.0,
                  clamp: float | None = LOGIT_CLAMP):
         super().__init__()
-        if clamp is not None and math.isnan(clamp):
-            raise ValueError(f"explorer.clamp must be a number or null, got {clamp}")
-        self.register_buffer("beta", per_run(beta, runs, "explorer.beta", positive=False))
-        self.register_buffer("sigma", per_run(sigma, runs, "explorer.sigma"))
-        self.num_actions, self.num_params, self.clamp = num_actions, num_params, clamp
+        self.clamp = check_clamp(clamp)
+        register_hparams(self, runs, "explorer", beta=beta, sigma=sigma)
+        self.num_actions, self.num_params = num_actions, num_params
+        self.check_hparams()
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        self.check_q(q)
         sigma = self.sigma.view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
         return Exploration(boltzmann_logits(q, self.beta, self.clamp), sigma, self.beta)

@@ -5,11 +5,20 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchparam.config import ConfigError
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, derived
-from torchparam.explore.meta import _check_clamp, _per_run, sigmoid_width, width_shift
+from torchparam.checks import Number, check_fits_memory, integer, register_hparams
+from torchparam.errors import ConfigError
+from torchparam.explore.base import (
+    SIGMA_FLOOR,
+    Decision,
+    Exploration,
+    ExplorationModule,
+    Transition,
+    check_clamp,
+    derived,
+)
+from torchparam.explore.meta import check_width
 from torchparam.filters.ktd import KalmanTD
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, sigmoid_width, width_shift
 from torchparam.spaces import ParamActionSpace
 
 
@@ -58,7 +67,8 @@ class KalmanExplorer(ExplorationModule):
         clamp: upper bound on the logits (the authors' code uses 700); ``None`` disables it.
 
     Raises:
-        ValueError: If a value is out of range; the message names the config key.
+        ConfigError: If a value is out of range, or the filters cannot fit in memory (``states``); the
+            message names the config key.
 
     >>> import torch
     >>> ex = KalmanExplorer(runs=2, num_actions=3, num_params=1, gamma=0.9, beta=1.0, phi=10.0)
@@ -68,34 +78,39 @@ class KalmanExplorer(ExplorationModule):
     True
     """
 
+    HPARAMS = {"beta": Number(ge=0), "phi": Number(ge=0), "nu": Number(ge=0), "sigma_max": Number(gt=0),
+               "sigma_zero": Number(gt=0)}
+
     def __init__(self, runs: int, num_actions: int, num_params: int, *, gamma: float = 0.9, beta: float = 50.0,
                  phi: float = 7.0, nu: float = 650.0, sigma_max: float = 20.0, sigma_zero: float = 1.0,
                  eta: float = 0.005, var_obs: float = 0.07, kappa: float = 0.01, noise: str = "multiplicative",
                  weights: str = "code", init_mean: float = 0.0, init_cov: float = 1.0, on_failure: str = "raise",
                  states: int = 1, clamp: float | None = LOGIT_CLAMP):
         super().__init__()
-        if isinstance(states, bool) or not isinstance(states, int) or states < 1:
-            raise ValueError(f"explorer.states must be a positive integer, got {states!r}")
-        if not 0 < sigma_zero <= sigma_max:
-            raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
-        checks = {
-            "beta": (beta, lambda x: x >= 0, ">= 0"), "phi": (phi, lambda x: x >= 0, ">= 0"),
-            "nu": (nu, lambda x: x >= 0, ">= 0"), "sigma_max": (sigma_max, lambda x: x > 0, "> 0"),
-            "sigma_zero": (sigma_zero, lambda x: x > 0, "> 0"),
-        }
-        for name, (value, check, expected) in checks.items():
-            self.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+        states = integer("explorer.states", states, ge=1)
+        self.clamp = check_clamp(clamp)
+        register_hparams(self, runs, "explorer", beta=beta, phi=phi, nu=nu, sigma_max=sigma_max, sigma_zero=sigma_zero)
+        check_width(self.sigma_max, self.sigma_zero)  # before the filter's tables are allocated
+        size = states * num_actions
+        check_fits_memory("explorer.states", states, KalmanTD.table_bytes(runs, size),
+                          f"the Kalman filters of {runs} runs over {states} states x {num_actions} actions "
+                          f"({size} values: covariance and sigma points)")
         try:
             self.filter = KalmanTD(runs, states * num_actions, gamma=gamma, eta=eta, var_obs=var_obs, kappa=kappa,
                                    noise=noise, weights=weights, init_mean=init_mean, init_cov=init_cov,
                                    on_failure=on_failure)
         except ValueError as err:  # name the config key: "KalmanTD: eta must ..." -> "explorer.eta must ..."
-            raise ValueError(str(err).replace("KalmanTD: ", "explorer.", 1)) from None
+            raise ConfigError(str(err).replace("KalmanTD: ", "explorer.", 1)) from None
         self.register_buffer("state", torch.zeros(runs, dtype=torch.long))  # the last state reached (for stats)
         self.register_buffer("predicted", torch.zeros((), dtype=torch.bool))  # predicted since the last correction
         self.register_buffer("actions", torch.arange(num_actions), persistent=False)
         self.num_actions, self.num_params, self.states = num_actions, num_params, states
-        self.clamp = _check_clamp(clamp)
+        self.check_hparams()
+
+    def check_hparams(self) -> None:
+        """Every hyper-parameter in range, run by run, and ``sigma_zero`` in ``(0, sigma_max]``."""
+        super().check_hparams()
+        check_width(self.sigma_max, self.sigma_zero)
 
     def state_of(self, obs: Tensor) -> Tensor:
         """The state index ``[R]`` of observations ``[R, S]`` (0 for the single-state task).
@@ -109,7 +124,7 @@ class KalmanExplorer(ExplorationModule):
             raise ValueError(f"explorer=kalman: obs must be [R={self.state.shape[0]}, S], got {list(obs.shape)}")
         if self.states == 1:
             return torch.zeros_like(self.state)
-        onehot = obs.shape[1] == self.states and bool((((obs == 0) | (obs == 1)).all() & (obs.sum(1) == 1).all()))
+        onehot = obs.shape[1] == self.states and bool(((obs == 0) | (obs == 1)).all() & (obs.sum(1) == 1).all())
         if not onehot:
             raise ConfigError(f"explorer.states={self.states} needs one-hot observations of length {self.states}, "
                               f"got shape {list(obs.shape)} with values other than one 1 per row")
@@ -136,6 +151,7 @@ class KalmanExplorer(ExplorationModule):
         return width.clamp(min=SIGMA_FLOOR)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        self.check_q(q)  # the filter ignores q, but a q of another task means the filter was built for another
         mean, var = self.values(self.state_of(obs))
         logits = boltzmann_logits(mean + self.phi[:, None] * var, self.beta, self.clamp)
         sigma = self.widths(var).unsqueeze(-1).expand(-1, -1, self.num_params)
@@ -169,6 +185,7 @@ class KalmanExplorer(ExplorationModule):
     def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
             generator: torch.Generator | None) -> Decision:
         """Predict the filter, then sample from the bonus softmax and the per-action widths."""
+        self.check_q(q)
         self.state_of(obs)  # refuse observations the filter cannot index before changing anything
         self.predict()
         return super().act(obs, q, theta, space, generator)

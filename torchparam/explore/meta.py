@@ -2,78 +2,61 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, derived
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, draw
+from torchparam.checks import Choice, Number, check_buffer, register_hparams
+from torchparam.errors import ConfigError
+from torchparam.explore.base import (
+    SIGMA_FLOOR,
+    Decision,
+    Exploration,
+    ExplorationModule,
+    Transition,
+    check_clamp,
+    derived,
+)
+from torchparam.functional import (
+    LOGIT_CLAMP,
+    affine_beta,
+    boltzmann_logits,
+    draw,
+    meta_update,
+    sigmoid_width,
+    width_shift,
+)
 from torchparam.spaces import ParamActionSpace
 
 READINGS = ("integrated", "direct")
 LONG_AVERAGES = ("r_bar", "r")
 
-
-def _per_run(value: float, runs: int, name: str, check, expected: str) -> Tensor:
-    """A number as an ``[R]`` float buffer, checked (``name`` is the config key)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or not check(value):
-        raise ValueError(f"{name} must be {expected}, got {value!r}")
-    return torch.full((runs,), float(value))
-
-
-def _check_clamp(clamp: float | None) -> float | None:
-    """The logit clamp: ``None`` or a number that is not NaN."""
-    if clamp is not None and (isinstance(clamp, bool) or not isinstance(clamp, (int, float)) or math.isnan(clamp)):
-        raise ValueError(f"explorer.clamp must be a number or null, got {clamp!r}")
-    return clamp
-
-
-def sigmoid_width(x: Tensor, sigma_max: Tensor, sigma_zero: Tensor, shift: Tensor | None = None) -> Tensor:
-    """``sigma_max / (1 + (sigma_max / sigma_zero - 1) * exp(x))``, computed without overflow.
-
-    It falls from ``sigma_max`` (x -> -inf) through ``sigma_zero`` (x = 0) to 0 (x -> +inf).
-
-    Args:
-        x: ``[R]`` or ``[R, K]`` argument (the meta-parameter times the gain).
-        sigma_max: ``[R]`` ceiling.
-        sigma_zero: ``[R]`` value at 0, in ``(0, sigma_max]``.
-        shift: ``width_shift(sigma_max, sigma_zero)`` if already computed.
-    """
-    if shift is None:
-        shift = width_shift(sigma_max, sigma_zero)
-    if x.ndim == 2:
-        sigma_max, shift = sigma_max[:, None], shift[:, None]
-    return sigma_max * torch.sigmoid(-(x + shift))
-
-
-def width_shift(sigma_max: Tensor, sigma_zero: Tensor) -> Tensor:
-    """``log(sigma_max / sigma_zero - 1)``, the shift of :func:`sigmoid_width` (-inf when G is constant)."""
-    return torch.log(sigma_max / sigma_zero - 1.0)
-
-
-#: The meta-learning hyper-parameters held per run: name -> (test, what the test asks).
-PER_RUN_CHECKS = {
-    "tau1": (lambda x: x > 0, "> 0"), "tau2": (lambda x: x > 0, "> 0"), "mu": (lambda x: x >= 0, ">= 0"),
-    "b0": (lambda x: True, "a finite number"), "slope": (lambda x: x >= 0, ">= 0"), "g": (lambda x: x >= 0, ">= 0"),
-    "sigma_max": (lambda x: x > 0, "> 0"), "sigma_zero": (lambda x: x > 0, "> 0"), "noise": (lambda x: x >= 0, ">= 0"),
+#: The per-run hyper-parameters the meta explorers share: the averages' time constants, the meta
+#: learning rate, F (b0, slope) and G (g, sigma_max, sigma_zero).
+META_HPARAMS = {
+    "tau1": Number(gt=0), "tau2": Number(gt=0), "mu": Number(ge=0), "b0": Number(), "slope": Number(ge=0),
+    "g": Number(ge=0), "sigma_max": Number(gt=0), "sigma_zero": Number(gt=0),
 }
 
 
 def check_readings(reading: str, long_average: str) -> None:
     """The two mode switches shared by the meta explorers."""
-    if reading not in READINGS:
-        raise ValueError(f"explorer.reading must be one of {list(READINGS)}, got {reading!r}")
-    if long_average not in LONG_AVERAGES:
-        raise ValueError(f"explorer.long_average must be one of {list(LONG_AVERAGES)}, got {long_average!r}")
+    Choice(READINGS)("explorer.reading", reading)
+    Choice(LONG_AVERAGES)("explorer.long_average", long_average)
 
 
-def register_per_run(module: torch.nn.Module, runs: int, **values) -> None:
-    """Check each hyper-parameter (:data:`PER_RUN_CHECKS`) and register it as an ``[R]`` buffer, in order."""
-    for name, value in values.items():
-        check, expected = PER_RUN_CHECKS[name]
-        module.register_buffer(name, _per_run(value, runs, f"explorer.{name}", check, expected))
+def check_width(sigma_max: Tensor, sigma_zero: Tensor) -> None:
+    """G's relation, run by run: ``sigma_zero`` in ``(0, sigma_max]`` (G rises past its ceiling otherwise).
+
+    Raises:
+        ConfigError: naming ``explorer.sigma_zero``, the run and both values.
+    """
+    check_buffer("explorer.sigma_max", sigma_max, Number(gt=0))
+    bad = ~((sigma_zero > 0) & (sigma_zero <= sigma_max))
+    if bool(bad.any()):
+        run = int(bad.nonzero()[0, 0])
+        where = f" in run {run}" if sigma_zero.numel() > 1 else ""
+        raise ConfigError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max[run].item()!r}], "
+                          f"got {sigma_zero[run].item()!r}{where}")
 
 
 class MetaExplorer(ExplorationModule):
@@ -108,8 +91,9 @@ class MetaExplorer(ExplorationModule):
     ``m += mu (r_bar - r_bbar) n`` (the perturbation that paid is kept). With the direct reading
     the noise only perturbs ``m``.
 
-    Every number is an ``[R]`` buffer (so a sweep may give each run its own value; the reading
-    and the long-average input are the bool buffers ``integrated`` and ``filter_r``), and the state
+    Every number is an ``[R]`` buffer declared in ``HPARAMS`` (so a sweep may give each run its own
+    value; the reading and the long-average input are the bool buffers ``integrated`` and
+    ``filter_r``), and the state
     (``r_short``, ``r_long``, ``m``, ``perturbation``, ``noise_age``, ``steps``) lives in buffers.
 
     Args:
@@ -126,11 +110,11 @@ class MetaExplorer(ExplorationModule):
         long_average: ``"r_bar"`` (the long average filters r_bar) or ``"r"`` (it filters r, the
             code's second variant).
         noise: standard deviation of the Schweighofer-Doya perturbation (>= 0; 0 disables it).
-        noise_hold: decisions each perturbation is held (>= 1).
+        noise_hold: decisions each perturbation is held (an integer >= 1).
         clamp: upper bound on ``beta * Q`` (the authors' code uses 700); ``None`` disables it.
 
     Raises:
-        ValueError: If a value is out of range; the message names the config key.
+        ConfigError: If a value is out of range (``clamp`` must be null or > 0); the message names the config key.
 
     >>> import torch
     >>> from torchparam.explore.base import Transition
@@ -146,6 +130,8 @@ class MetaExplorer(ExplorationModule):
     2.375
     """
 
+    HPARAMS = {**META_HPARAMS, "noise": Number(ge=0), "noise_hold": Number(integer=True, ge=1)}
+
     def __init__(self, runs: int, num_actions: int, num_params: int, *, reading: str = "integrated",
                  tau1: float = 3.0, tau2: float = 10.0, mu: float = 0.2, b0: float = 5.0,
                  slope: float = 1.0, g: float = 3.0, sigma_max: float = 20.0, sigma_zero: float = 19.8,
@@ -153,20 +139,22 @@ class MetaExplorer(ExplorationModule):
                  clamp: float | None = LOGIT_CLAMP):
         super().__init__()
         check_readings(reading, long_average)
-        if not isinstance(noise_hold, int) or isinstance(noise_hold, bool) or noise_hold < 1:
-            raise ValueError(f"explorer.noise_hold must be an integer >= 1, got {noise_hold!r}")
-        if not math.isfinite(sigma_max) or not 0 < sigma_zero <= sigma_max:
-            raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
-        register_per_run(self, runs, tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g, sigma_max=sigma_max,
-                         sigma_zero=sigma_zero, noise=noise)
-        self.register_buffer("noise_hold", torch.full((runs,), float(noise_hold)))
+        self.clamp = check_clamp(clamp)
+        register_hparams(self, runs, "explorer", tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g,
+                         sigma_max=sigma_max, sigma_zero=sigma_zero, noise=noise, noise_hold=noise_hold)
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
         for name in ("r_short", "r_long", "m", "perturbation"):
             self.register_buffer(name, torch.zeros(runs))
-        self.register_buffer("noise_age", torch.full((runs,), float(noise_hold)))  # draw at the first act
+        self.register_buffer("noise_age", self.noise_hold.clone())  # draw at the first act
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))
-        self.num_actions, self.num_params, self.clamp = num_actions, num_params, _check_clamp(clamp)
+        self.num_actions, self.num_params = num_actions, num_params
+        self.check_hparams()
+
+    def check_hparams(self) -> None:
+        """Every hyper-parameter in range, run by run, and ``sigma_zero`` in ``(0, sigma_max]``."""
+        super().check_hparams()
+        check_width(self.sigma_max, self.sigma_zero)
 
     @property
     def noisy(self) -> bool:
@@ -179,7 +167,7 @@ class MetaExplorer(ExplorationModule):
 
     def beta_now(self) -> Tensor:
         """F(m) = max(0, slope * m + b0), ``[R]``."""
-        return (self.slope * self.meta_parameter() + self.b0).clamp(min=0.0)
+        return affine_beta(self.meta_parameter(), self.slope, self.b0)
 
     def sigma_now(self, m: Tensor | None = None) -> Tensor:
         """G(m) = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(g m)), floored at 0.1, ``[R]``."""
@@ -188,8 +176,9 @@ class MetaExplorer(ExplorationModule):
         return sigmoid_width(self.g * m, self.sigma_max, self.sigma_zero, shift).clamp(min=SIGMA_FLOOR)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        self.check_q(q)
         m = self.meta_parameter()
-        beta = (self.slope * m + self.b0).clamp(min=0.0)
+        beta = affine_beta(m, self.slope, self.b0)
         sigma = self.sigma_now(m).view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
         return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
 
@@ -210,17 +199,14 @@ class MetaExplorer(ExplorationModule):
         r = transition.reward.to(self.r_short.dtype)
         if r.shape != self.r_short.shape:
             raise ValueError(f"explorer=meta: reward must have shape {list(self.r_short.shape)}, got {list(r.shape)}")
-        # new tensors, not in-place updates: stats() hands them to the recorder without copies
-        self.r_short = self.r_short + (r - self.r_short) / self.tau1
-        filtered = self.r_short if derived(self, "never_r", lambda f: not bool(f.any()), self.filter_r) \
-            else torch.where(self.filter_r, r, self.r_short)
-        self.r_long = self.r_long + (filtered - self.r_long) / self.tau2
-        change = self.mu * (self.r_short - self.r_long)
-        learned = change * torch.where(self.noise > 0, self.perturbation, torch.ones_like(change)) if self.noisy \
-            else change
-        integrated = self.m + learned
-        self.m = integrated if derived(self, "all_integrated", lambda i: bool(i.all()), self.integrated) \
-            else torch.where(self.integrated, integrated, change)
+        # new tensors, not in-place updates: stats() hands them to the recorder without copies; a bool for
+        # every run (when all runs agree) saves the selections
+        filter_r = False if derived(self, "never_r", lambda f: not bool(f.any()), self.filter_r) else self.filter_r
+        integrated = True if derived(self, "all_integrated", lambda i: bool(i.all()), self.integrated) \
+            else self.integrated
+        gain = torch.where(self.noise > 0, self.perturbation, torch.ones_like(self.m)) if self.noisy else None
+        self.r_short, self.r_long, self.m = meta_update(r, self.r_short, self.r_long, self.m, self.tau1, self.tau2,
+                                                        self.mu, filter_r=filter_r, integrated=integrated, gain=gain)
         self.steps.add_(1)
 
     def stats(self) -> dict[str, Tensor]:

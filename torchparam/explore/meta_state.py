@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
-from torchparam.config import ConfigError
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition
-from torchparam.explore.meta import check_readings, register_per_run, sigmoid_width
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits
+from torchparam.checks import Choice, Number, check_fits_memory, integer, register_hparams
+from torchparam.errors import ConfigError
+from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, check_clamp
+from torchparam.explore.meta import META_HPARAMS, check_readings, check_width
+from torchparam.functional import LOGIT_CLAMP, affine_beta, boltzmann_logits, meta_update, sigmoid_width
 from torchparam.spaces import ParamActionSpace
 
 STATE_IDS = ("auto", "onehot", "hash", "table")
@@ -78,7 +77,7 @@ class MetaStateExplorer(ExplorationModule):
             :class:`~torchparam.explore.meta.MetaExplorer`.
 
     Raises:
-        ValueError: If a value is out of range; the message names the config key.
+        ConfigError: If a value is out of range, or the tables cannot fit in memory; the message names the key.
         ConfigError: (at a step) observations that do not fit ``state_id`` and ``states``.
 
     >>> import torch
@@ -95,29 +94,25 @@ class MetaStateExplorer(ExplorationModule):
     (2.375, 2.0)
     """
 
+    HPARAMS = META_HPARAMS
+
     def __init__(self, runs: int, num_actions: int, num_params: int, *, states: int = 16, state_id: str = "auto",
                  resolution: float = 1e-3, sigma_per_action: bool = True, reading: str = "direct",
                  tau1: float = 10.0, tau2: float = 50.0, mu: float = 0.2, b0: float = 5.0, slope: float = 1.0,
                  g: float = 100.0, sigma_max: float = 20.0, sigma_zero: float = 1.0, long_average: str = "r_bar",
                  clamp: float | None = LOGIT_CLAMP):
         super().__init__()
-        if isinstance(states, bool) or not isinstance(states, int) or states < 1:
-            raise ValueError(f"explorer.states must be a positive integer, got {states!r}")
-        if state_id not in STATE_IDS:
-            raise ValueError(f"explorer.state_id must be one of {list(STATE_IDS)}, got {state_id!r}")
-        if isinstance(resolution, bool) or not isinstance(resolution, (int, float)) or not math.isfinite(resolution) \
-                or not resolution > 0:
-            raise ValueError(f"explorer.resolution must be a finite number > 0, got {resolution!r}")
+        states = integer("explorer.states", states, ge=1)
+        Choice(STATE_IDS)("explorer.state_id", state_id)
+        resolution = Number(gt=0)("explorer.resolution", resolution)
         check_readings(reading, long_average)
-        if clamp is not None and (isinstance(clamp, bool) or not isinstance(clamp, (int, float))
-                                  or not math.isfinite(clamp)):
-            raise ValueError(f"explorer.clamp must be a finite number or null, got {clamp!r}")
+        self.clamp = check_clamp(clamp)
         if not isinstance(sigma_per_action, bool):
-            raise ValueError(f"explorer.sigma_per_action must be true or false, got {sigma_per_action!r}")
-        if not (isinstance(sigma_max, (int, float)) and math.isfinite(sigma_max)) or not 0 < sigma_zero <= sigma_max:
-            raise ValueError(f"explorer.sigma_zero must lie in (0, explorer.sigma_max = {sigma_max}], got {sigma_zero!r}")
-        register_per_run(self, runs, tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g, sigma_max=sigma_max,
-                         sigma_zero=sigma_zero)
+            raise ConfigError(f"explorer.sigma_per_action must be true or false, got {sigma_per_action!r}")
+        check_fits_memory("explorer.states", states, self.table_bytes(runs, states, num_actions),
+                          f"the memories of {runs} runs x {states} states x {num_actions} actions")
+        register_hparams(self, runs, "explorer", tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g,
+                         sigma_max=sigma_max, sigma_zero=sigma_zero)
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
         for name in ("r_short", "r_long", "m"):  # per state: beta(s)
@@ -129,8 +124,19 @@ class MetaStateExplorer(ExplorationModule):
         self.register_buffer("state", torch.zeros(runs, dtype=torch.long))  # the last state visited (for logs)
         self.register_buffer("visits", torch.zeros(runs, states))
         self.num_actions, self.num_params, self.states = num_actions, num_params, states
-        self.state_id, self.resolution, self.sigma_per_action, self.clamp = state_id, float(resolution), \
-            sigma_per_action, clamp
+        self.state_id, self.resolution, self.sigma_per_action = state_id, resolution, sigma_per_action
+        self.check_hparams()
+
+    @staticmethod
+    def table_bytes(runs: int, states: int, num_actions: int) -> int:
+        """Bytes of the per-state tables: 4 float32 ``[R, S]`` (averages, m, visits), 3 float32 ``[R, S, K]``,
+        the int64 keys and bool flags of ``state_id="table"``."""
+        return runs * states * (4 * 4 + 8 + 1 + 3 * 4 * num_actions)
+
+    def check_hparams(self) -> None:
+        """Every hyper-parameter in range, run by run, and ``sigma_zero`` in ``(0, sigma_max]``."""
+        super().check_hparams()
+        check_width(self.sigma_max, self.sigma_zero)
 
     # ---- which state ---------------------------------------------------------------------------
     def state_of(self, obs: Tensor, learn: bool = False) -> Tensor:
@@ -171,8 +177,7 @@ class MetaStateExplorer(ExplorationModule):
     # ---- beta and sigma ------------------------------------------------------------------------
     def beta_of(self, state: Tensor) -> Tensor:
         """beta(s) = max(0, slope * m[s] + b0), ``[R]``."""
-        m = self.m.gather(1, state[:, None]).squeeze(1)
-        return (self.slope * m + self.b0).clamp(min=0.0)
+        return affine_beta(self.m.gather(1, state[:, None]).squeeze(1), self.slope, self.b0)
 
     def sigma_of(self, state: Tensor) -> Tensor:
         """sigma(s, a) for every action, ``[R, K]`` (floored at 0.1)."""
@@ -183,6 +188,7 @@ class MetaStateExplorer(ExplorationModule):
         return sigmoid_width(self.g[:, None] * m, self.sigma_max, self.sigma_zero).clamp(min=SIGMA_FLOOR)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
+        self.check_q(q)
         state = self.state_of(obs)
         beta = self.beta_of(state)
         sigma = self.sigma_of(state).unsqueeze(-1).expand(-1, -1, self.num_params)
@@ -210,11 +216,9 @@ class MetaStateExplorer(ExplorationModule):
         self.visits[rows, s] += 1
         for short, long, meta, index in ((self.r_short, self.r_long, self.m, (rows, s)),
                                          (self.r_short_sa, self.r_long_sa, self.m_sa, (rows, s, a))):
-            r_short = short[index] + (r - short[index]) / self.tau1
-            r_long = long[index] + (torch.where(self.filter_r, r, r_short) - long[index]) / self.tau2
-            change = self.mu * (r_short - r_long)
-            short[index], long[index] = r_short, r_long
-            meta[index] = torch.where(self.integrated, meta[index] + change, change)
+            short[index], long[index], meta[index] = meta_update(
+                r, short[index], long[index], meta[index], self.tau1, self.tau2, self.mu, filter_r=self.filter_r,
+                integrated=self.integrated)
 
     def stats(self) -> dict[str, Tensor]:
         rows = torch.arange(self.state.shape[0], device=self.state.device)

@@ -8,7 +8,12 @@ import warnings
 import torch
 from torch import Tensor, nn
 
+from torchparam.checks import Choice, check_fits_memory, integer, number
+
 _REPAIR_TRIES = 12  # jitter goes scale * 1e-8, 1e-7, ..., 1e3
+NOISES = ("multiplicative", "additive")
+WEIGHTS = ("code", "textbook")
+ON_FAILURE = ("raise", "repair")
 
 
 class KalmanTD(nn.Module):
@@ -56,7 +61,8 @@ class KalmanTD(nn.Module):
         device: Device of the buffers.
 
     Raises:
-        ValueError: If an argument is out of range; the message names it.
+        ConfigError: (a ``ValueError``) If an argument is out of range, or the filters cannot fit in
+            memory; the message names it.
 
     Example:
         >>> ktd = KalmanTD(runs=2, size=3, gamma=0.9)
@@ -73,22 +79,20 @@ class KalmanTD(nn.Module):
                  on_failure: str = "raise", dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None) -> None:
         super().__init__()
-        for name, value in (("runs", runs), ("size", size)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"KalmanTD: {name} must be a positive integer, got {value!r}")
-        _check_number("gamma", gamma, lambda x: 0.0 <= x <= 1.0, "in [0, 1]")
-        _check_number("eta", eta, lambda x: x >= 0.0, ">= 0")
-        _check_number("var_obs", var_obs, lambda x: x > 0.0, "> 0")
-        _check_number("kappa", kappa, lambda x: size + x > 0.0, f"> -size = {-size}")
-        _check_number("init_mean", init_mean, lambda x: True, "finite")
-        _check_number("init_cov", init_cov, lambda x: x > 0.0, "> 0")
-        for name, value, allowed in (("noise", noise, ("multiplicative", "additive")),
-                                     ("weights", weights, ("code", "textbook")),
-                                     ("on_failure", on_failure, ("raise", "repair"))):
-            if value not in allowed:
-                raise ValueError(f"KalmanTD: {name} must be one of {allowed}, got {value!r}")
+        runs, size = integer("KalmanTD: runs", runs, ge=1), integer("KalmanTD: size", size, ge=1)
+        number("KalmanTD: gamma", gamma, ge=0, le=1)
+        number("KalmanTD: eta", eta, ge=0)
+        number("KalmanTD: var_obs", var_obs, gt=0)
+        number("KalmanTD: kappa", kappa, gt=-size)  # n + kappa > 0
+        number("KalmanTD: init_mean", init_mean)
+        number("KalmanTD: init_cov", init_cov, gt=0)
+        Choice(NOISES)("KalmanTD: noise", noise)
+        Choice(WEIGHTS)("KalmanTD: weights", weights)
+        Choice(ON_FAILURE)("KalmanTD: on_failure", on_failure)
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise ValueError(f"KalmanTD: dtype must be a floating torch.dtype, got {dtype!r}")
+        check_fits_memory("KalmanTD: size", size, self.table_bytes(runs, size, dtype.itemsize),
+                          f"{runs} filters over {size} values (covariance and sigma points)")
         self.runs, self.size = runs, size
         self.gamma, self.eta, self.var_obs = float(gamma), float(eta), float(var_obs)
         self.kappa = float(kappa)
@@ -100,6 +104,15 @@ class KalmanTD(nn.Module):
         self.register_buffer("cov", (self.init_cov * eye).expand(runs, size, size).clone())
         self.register_buffer("steps", torch.zeros((), dtype=torch.long, device=device))
         self.register_buffer("point_weights", self.sigma_weights(), persistent=False)  # they never change
+
+    @staticmethod
+    def table_bytes(runs: int, size: int, itemsize: int = 4) -> int:
+        """Bytes of the filters' tables and of the largest temporaries of an update.
+
+        The mean ``[R, N]``, the covariance and its Cholesky factor ``[R, N, N]`` each, and the sigma
+        points and their offsets ``[R, 2N + 1, N]`` each: ``R N (6N + 3)`` numbers.
+        """
+        return runs * size * (6 * size + 3) * itemsize
 
     def sigma_weights(self) -> Tensor:
         """Weights of the 2N + 1 sigma points, [2N + 1], in the order X0, X(+j), X(-j)."""
@@ -245,13 +258,6 @@ class KalmanTD(nn.Module):
         raise FloatingPointError(
             f"KalmanTD: covariance of run(s) {(info != 0).nonzero().flatten().tolist()} is not "
             f"positive definite {where}, and {_REPAIR_TRIES} diagonal jitters did not repair it")
-
-
-def _check_number(name: str, value: float, ok, expected: str) -> None:
-    """Raise ValueError unless ``value`` is a finite real number satisfying ``ok``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or not ok(value):
-        raise ValueError(f"KalmanTD: {name} must be a finite number {expected}, got {value!r}")
 
 
 def _check_tensor(name: str, t: Tensor, shape: tuple, device: torch.device, *, kind: str,

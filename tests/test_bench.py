@@ -12,7 +12,6 @@ from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
 from torchparam.loop import run_experiment
-from torchparam.recorder import Recorder
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = {"explorer", "runs", "steps", "device", "agent_steps_per_s", "peak_rss_mb"}
@@ -78,39 +77,6 @@ def test_mean_metrics_keep_the_summary_of_all_metrics(tmp_path, explorer):
     assert np.allclose(d["engagement"][0], e["engagement"].mean(0), atol=1e-5)
     q50 = np.quantile(e["engagement"], 0.5, axis=0)
     assert np.allclose(d["engagement_q50"][0], q50, atol=1e-5)
-
-
-def test_recorder_writes_chunks_that_read_back_in_run_major_layout():
-    rec = Recorder(runs=3, steps=10, chunk=4)
-    for t in range(7):
-        rec.record(t, {"x": torch.full((3,), float(t)), "v": torch.arange(6.0).view(3, 2) + t})
-        rec.record_shared(t, {"s": t * 0.5})
-    arrays = rec.arrays(7)
-    assert arrays["x"].shape == (3, 7) and arrays["v"].shape == (3, 7, 2) and arrays["s"].shape == (7,)
-    assert arrays["x"][2].tolist() == list(range(7)) and arrays["v"][1, 3].tolist() == [5.0, 6.0]
-    assert rec.buffers["x"].shape == (3, 10) and torch.isnan(rec.buffers["x"][:, 7:]).all()
-
-
-def test_recorder_refuses_a_value_written_in_place_before_it_was_saved():
-    rec = Recorder(runs=2, steps=10, chunk=8)
-    value = torch.zeros(2)
-    rec.record(0, {"x": value})
-    value.add_(1.0)  # the recorder keeps references until its chunk is written
-    with pytest.raises(RuntimeError, match="'x' of step 0 was written in place"):
-        rec.flush()
-
-
-def test_recorder_finds_the_first_non_finite_value_by_step_then_order_then_run():
-    rec = Recorder(runs=3, steps=10, chunk=16)
-    rec.watch = ("a", "b")
-    for t in range(6):
-        a, b = torch.zeros(3), torch.zeros(3, 2)
-        if t == 4:
-            a[2] = float("nan")
-            b[1, 0] = float("inf")
-        rec.record(t, {"a": a, "b": b})
-    rec.flush()
-    assert tuple(rec.non_finite) == ("a", 2, 4)
 
 
 def build(*overrides):

@@ -1,70 +1,263 @@
-"""Atomic save and exact resume of an experiment: modules, buffers, environment, generator, metrics."""
+"""Atomic save and exact resume of an experiment: its state in ``checkpoint.pt``, its steps in ``metrics.npz``."""
 
 from __future__ import annotations
 
 import os
+import pickle
+import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
+
+from torchparam.errors import CheckpointError, ConfigError, OutputError
 
 CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.npz"
+#: the layout this module writes and reads: 2 holds no trajectories (they are read back from metrics.npz)
+FORMAT = 2
+#: what every checkpoint of :data:`FORMAT` holds
+KEYS = ("format", "t", "config", "tb_written", "agent", "explorer", "env", "obs", "generator", "recorder")
+#: config keys a resume may change (a key or a group of them): they steer the process and its outputs, not the
+#: numbers of the runs; the rest comes from the checkpointed config
+RESUMABLE_KEYS = ("steps", "progress", "flush_every", "figure", "checkpoint", "checkpoint_every", "resume",
+                  "dashboard", "metrics.compress")
 
 
 def save_checkpoint(path: Path, exp: Any, config_yaml: str, tb_written: int) -> None:
-    """Write everything needed to continue ``exp`` bit for bit, atomically.
+    """Write everything needed to continue ``exp`` bit for bit, except the trajectories, atomically.
 
-    The file is written to a temporary name and moved over the old one with ``os.replace``, so a
-    kill during the write leaves the previous checkpoint loadable.
+    The recorded steps are not in the checkpoint: :func:`restore` reads them from the ``metrics.npz``
+    beside it, so the caller writes ``metrics.npz`` (holding at least ``exp.t`` steps) *before* each
+    checkpoint. The file is written to a temporary name, synced, and moved over the old one with
+    ``os.replace``, so a kill during the write leaves the previous checkpoint loadable. Every value
+    is a tensor, a plain container, a string or a number, so it loads with ``weights_only=True``.
 
     Args:
         path: the checkpoint file.
-        exp: a :class:`torchparam.loop.Experiment`.
+        exp: an experiment (``agent``, ``explorer``, ``env``, ``obs``, ``generator``, ``t``, ``recorder``).
         config_yaml: the composed config, so ``resume=RUN_DIR`` can rebuild the same experiment.
         tb_written: the first step not yet written to TensorBoard.
+
+    Raises:
+        OutputError: naming the file, when it cannot be written; no temporary file is left behind.
     """
     path = Path(path)
     state = {
-        "format": 1,
-        "t": exp.t,
+        "format": FORMAT,
+        "t": int(exp.t),
         "config": config_yaml,
-        "tb_written": tb_written,
+        "tb_written": int(tb_written),
         "agent": exp.agent.state_dict(),
         "explorer": exp.explorer.state_dict(),
         "env": exp.env.state_dict(),
         "obs": exp.obs,
         "generator": exp.generator.get_state(),
-        # views at the end (they then hold just the steps done); copies before it, which hold no unfilled tail
-        "metrics": exp.recorder.arrays_torch(exp.t, copy=exp.t < exp.recorder.steps),
-        "shared": sorted(exp.recorder.shared),
+        "recorder": exp.recorder.state(),
     }
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        try:
+            with open(tmp, "wb") as f:
+                torch.save(state, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+    except OSError as error:
+        raise OutputError(f"cannot write {path}: {error.strerror or error}") from error
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint`.
+    """Read a checkpoint written by :func:`save_checkpoint`, without running any code it may hold.
+
+    Returns:
+        The saved state, with ``"path"`` (the file read) added, so that :func:`restore` finds the
+        ``metrics.npz`` beside it.
 
     Raises:
-        FileNotFoundError: naming the file when there is none.
+        CheckpointError: naming the file, when it is missing, a folder, empty, truncated or corrupt,
+            holds anything but tensors and plain values, or is of another format.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"resume: no checkpoint at {path} (runs write one at the end, on interrupt and "
-                                f"every checkpoint_every steps)")
-    return torch.load(path, map_location="cpu", weights_only=False)
+    _check_file(path, "checkpoint", "resume: ")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"resume: the checkpoint {path} is empty (its write never finished); "
+                              "start a new run, or resume from a copy")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "GLOBAL" in str(error):  # weights_only refuses any class or function, and runs none
+            raise CheckpointError(f"resume: refused to load {path}: it holds objects other than tensors and plain "
+                                  f"values, which a torchparam checkpoint never does ({_reason(error)})") from error
+        raise CheckpointError(f"resume: {path} is not a readable checkpoint (truncated or corrupt): "
+                              f"{_reason(error)}") from error
+    except (RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile) as error:
+        raise CheckpointError(f"resume: {path} is not a readable checkpoint (truncated or corrupt): "
+                              f"{_first_line(error)}") from error
+    if not isinstance(state, dict):
+        raise CheckpointError(f"resume: {path} holds a {type(state).__name__}, expected a checkpoint (a dict)")
+    if state.get("format") != FORMAT:
+        raise CheckpointError(f"resume: {path} is a checkpoint of format {state.get('format')!r}, this torchparam "
+                              f"reads format {FORMAT} (format 1 held the trajectories); start a new run")
+    missing = [key for key in KEYS if key not in state]
+    if missing:
+        raise CheckpointError(f"resume: {path} lacks the keys {missing} of a format {FORMAT} checkpoint")
+    return {**state, "path": str(path)}
 
 
-def restore(exp: Any, state: dict[str, Any]) -> None:
-    """Put a freshly built experiment into the checkpointed state (its capacity may be larger)."""
+def restore(exp: Any, state: dict[str, Any], metrics_path: Path | None = None) -> None:
+    """Put a freshly built experiment into the checkpointed state (its capacity may be larger).
+
+    The recorder is refilled from the first ``state["t"]`` steps of ``metrics_path`` (a file holding
+    more steps, written after the checkpoint, is fine), with the small state the checkpoint holds
+    (``keep="mean"``: its segments and per-run sums).
+
+    Args:
+        exp: the experiment, built from the checkpointed config.
+        state: from :func:`load_checkpoint`.
+        metrics_path: the ``metrics.npz`` to read (default: the one beside the checkpoint).
+
+    Raises:
+        CheckpointError: naming the file, when ``metrics.npz`` is missing, unreadable, or holds fewer
+            steps or other arrays than the checkpoint needs.
+    """
+    t = int(state["t"])
+    saved = state["recorder"]
+    if saved["keep"] != exp.recorder.keep:
+        raise CheckpointError(f"resume: the checkpoint recorded with metrics.keep={saved['keep']}, the experiment "
+                              f"to restore keeps {exp.recorder.keep!r}")
+    if metrics_path is None:
+        metrics_path = Path(state["path"]).with_name(METRICS)
+    arrays = read_steps(metrics_path, t, saved["names"], set(saved["shared"])) if t else {}
     exp.agent.load_state_dict(state["agent"])
     exp.explorer.load_state_dict(state["explorer"])
     exp.env.load_state_dict(state["env"])
     exp.obs = state["obs"].to(exp.obs.device)
     exp.generator.set_state(state["generator"])
-    exp.recorder.load(state["metrics"], set(state["shared"]))
-    exp.t = int(state["t"])
+    exp.recorder.load(arrays, saved["shared"], device=exp.obs.device, state=saved)
+    exp.t = t
+
+
+def read_steps(path: Path, t: int, names: Sequence[str], shared: set[str]) -> dict[str, torch.Tensor]:
+    """The first ``t`` steps of the named arrays of a ``metrics.npz``, as tensors.
+
+    Per-run arrays are ``[R, T, ...]`` (``[1, T, ...]`` with ``keep="mean"``), shared ones ``[T, ...]``.
+
+    Raises:
+        CheckpointError: naming the file, when it is missing or unreadable, lacks an array, or holds
+            fewer than ``t`` steps.
+    """
+    path = Path(path)
+    _check_file(path, "trajectories", f"resume: the checkpoint at step {t} reads its ")
+    out = {}
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            missing = sorted(set(names) - set(npz.files))
+            if missing:
+                raise CheckpointError(f"resume: {path} lacks the arrays {missing} that the checkpoint recorded")
+            for name in names:
+                array = npz[name]
+                axis = 0 if name in shared else 1
+                if array.ndim <= axis or array.shape[axis] < t:
+                    have = array.shape[axis] if array.ndim > axis else 0
+                    raise CheckpointError(f"resume: {path} holds {have} steps of {name!r}, the checkpoint needs {t} "
+                                          f"(was metrics.npz written before the checkpoint?)")
+                out[name] = torch.from_numpy(np.ascontiguousarray(array[:t] if axis == 0 else array[:, :t]))
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise CheckpointError(f"resume: {path} is not a readable metrics.npz (truncated or corrupt): "
+                              f"{_first_line(error)}") from error
+    return out
+
+
+def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[str] = ()) -> DictConfig:
+    """The checkpointed run's config, with the keys a resume may change (:data:`RESUMABLE_KEYS`) taken from ``cfg``.
+
+    Args:
+        cfg: the config of the resuming call.
+        state: from :func:`load_checkpoint`.
+        overrides: the resuming call's overrides (Hydra's task overrides, ``"key=value"``, ``"+key=value"``,
+            ``"~key"``, ``"group=option"``); those under ``hydra.`` are free.
+
+    Raises:
+        ConfigError: an override changes a key outside :data:`RESUMABLE_KEYS` (the resume keeps the
+            checkpointed config), or ``steps`` does not exceed the steps already done.
+    """
+    saved = OmegaConf.create(state["config"])
+    changed = [_override_key(o) for o in overrides if not _resumable(_override_key(o))
+               and (o.lstrip().startswith("~") or not _same(cfg, saved, _override_key(o)))]  # ~key deletes a key
+    if changed:
+        raise ConfigError(f"resume: {sorted(set(changed))} cannot change on a resume: it continues the checkpointed "
+                          f"run with its own config (see {Path(state.get('path', '.')).parent}/.hydra/config.yaml); "
+                          f"to run with other values, start a new run without resume= (in another hydra.run.dir)")
+    if cfg.steps <= state["t"]:
+        raise ConfigError(f"resume: steps must exceed the {state['t']} steps already done, got steps={cfg.steps}")
+    for key in RESUMABLE_KEYS:
+        value = OmegaConf.select(cfg, key, default=_ABSENT)
+        if value is not _ABSENT:
+            OmegaConf.update(saved, key, value, force_add=True)
+    return saved
+
+
+_ABSENT = object()
+
+
+def _override_key(override: str) -> str:
+    """``"+sweep.explorer.sigma=[1]"`` -> ``"sweep.explorer.sigma"``; ``"~metrics.drop"`` -> ``"metrics.drop"``."""
+    key = override.split("=", 1)[0].lstrip("~+").strip()
+    return key.split("@", 1)[0]  # group@package=option
+
+
+def _resumable(key: str) -> bool:
+    return key == "hydra" or key.startswith("hydra.") or any(key == k or key.startswith(k + ".")
+                                                             for k in RESUMABLE_KEYS)
+
+
+def _same(cfg: DictConfig, saved: DictConfig, key: str) -> bool:
+    """Whether ``key`` holds the same value in both configs (an override that repeats the checkpointed value)."""
+    try:
+        a, b = (OmegaConf.select(c, key, default=_ABSENT) for c in (cfg, saved))
+    except Exception:  # an interpolation that does not resolve: count it as a change
+        return False
+    if a is _ABSENT or b is _ABSENT:  # for example experiment=NAME, which no key records
+        return False
+    def plain(value):
+        return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+
+    try:
+        return plain(a) == plain(b)
+    except Exception:
+        return False
+
+
+def _check_file(path: Path, what: str, prefix: str) -> None:
+    """A clear error for a missing file, a folder in its place, or a file where a folder was meant."""
+    if path.is_dir():
+        raise CheckpointError(f"{prefix}{what} file {path} is a folder, expected a file")
+    if path.is_file():
+        return
+    above = next((p for p in path.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise CheckpointError(f"{prefix}{what} file {path} cannot exist: {above} is a file, expected the run folder")
+    if what == "checkpoint":
+        raise CheckpointError(f"{prefix}no checkpoint at {path} (runs write one at the end, on interrupt and "
+                              f"every checkpoint_every steps)")
+    raise CheckpointError(f"{prefix}{what} from {path}, which is missing (it is written before each checkpoint)")
+
+
+def _first_line(error: BaseException) -> str:
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
+def _reason(error: BaseException) -> str:
+    """The line of torch's weights-only message that says what was found (not its advice on trust)."""
+    boilerplate = ("Weights only load failed", "Please file an issue", "Check the documentation")
+    lines = [line.strip() for line in str(error).splitlines() if line.strip() and not line.startswith(boilerplate)]
+    return lines[0] if lines else _first_line(error)

@@ -422,7 +422,7 @@ class Recorder:
         Every value is a plain container, string, number or tensor (loadable with ``weights_only``).
         """
         self.flush()
-        return {"keep": self.keep, "names": sorted(self.shared_data) + sorted(self.storage.data),
+        return {"keep": self.keep, "names": [*self.shared_data, *self.storage.data],
                 "shared": sorted(self.shared_data), **self.storage.state()}
 
     def load(self, arrays: Mapping[str, Tensor | np.ndarray], shared: set[str] | Sequence[str],
@@ -440,16 +440,16 @@ class Recorder:
         shared = set(shared)
         if state is None:  # the segments and sums from the arrays themselves
             state = _state_from_arrays(arrays, shared, self.runs)
-        names = set(state.get("names", arrays))
+        names = [name for name in state.get("names", arrays) if name in arrays]
         self._pending, self._versions, self._pending_shared, self._checked = [], [], [], True
         self.shared_data = {}
-        for name in sorted(shared & names):
+        for name in (name for name in names if name in shared):
             saved = arrays[name]
             self._check_capacity(name, len(saved))
             buf = self.shared_data[name] = torch.full((self.steps, *saved.shape[1:]), _fill(saved.dtype),
                                                       dtype=saved.dtype)
             buf[:len(saved)] = saved
-        per_run = {name: a for name, a in arrays.items() if name in names and name not in shared}
+        per_run = {name: arrays[name] for name in names if name not in shared}
         for name, saved in per_run.items():
             self._check_capacity(name, saved.shape[1])
         self.storage.load(per_run, state, device)

@@ -8,11 +8,21 @@ ordinary ``nn.Module`` heads, ``torch.autograd.grad`` every step. Each one-run l
 measures the reference again in its own process, interleaved with its segments, and reports the
 ratio of the two: on a shared machine, only such side-by-side ratios are comparable.
 
+The ``e2e`` row runs the whole CLI in a fresh process, ``python -m torchparam.run experiment=tcds_meta
+runs=1000`` (start-up, config, recording, ``metrics.npz``, TensorBoard, figure and checkpoint
+included), and records its wall time, agent-steps per second, the child's peak memory and the bytes
+it wrote; beside it, the step loop of the same preset at the same R (a library row), and the ratio
+of the two rates: what the artifacts and start-up cost on top of stepping. It ends the full default
+table (about 40 s at R = 1000; ``--no-e2e`` leaves it out) and is left out of ``--quick``, ``--runs``,
+``--explorers`` and ``--side-by-side`` tables; ``--e2e`` measures only it and its step-loop row.
+
     python -m torchparam.bench --json bench.json                 # the full table (several minutes)
     python -m torchparam.bench --quick                           # runs 1, 100, 1000; fewer steps
     python -m torchparam.bench --side-by-side --explorers fixed  # reference vs library at R=1 only
     python -m torchparam.bench --compile 20 --runs 1,10,100      # compiled steps (the config's compile=20)
     python -m torchparam.bench --metrics mean --runs 10000       # the reduced-metrics mode
+    python -m torchparam.bench --e2e                             # the CLI end to end: tcds_meta, R = 1000
+    python -m torchparam.bench --e2e --preset fig1d --e2e-runs 100 --e2e-steps 2000
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,6 +44,7 @@ EXPLORERS = ("fixed", "meta", "kalman")
 RUNS = (1, 10, 100, 1000, 10000)
 QUICK_RUNS = (1, 100, 1000)
 WARMUP = 10
+E2E_PRESET, E2E_RUNS = "tcds_meta", 1000
 
 
 def default_steps(quick: bool) -> int:
@@ -59,16 +71,33 @@ def machine() -> dict:
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
-def build(explorer: str, runs: int, steps: int, device: str, metrics: str, threads: int, compile: int = 0):
-    """A composed experiment of the engagement task, as ``python -m torchparam.run`` builds it."""
+def _build_experiment():
+    """``build_experiment``, from wherever this version keeps it (``torchparam.app``, formerly ``torchparam.loop``)."""
+    try:
+        from torchparam.app import build_experiment
+    except ImportError:
+        from torchparam.loop import build_experiment
+    return build_experiment
+
+
+def build(explorer: str | None, runs: int, steps: int, device: str, metrics: str, threads: int, compile: int = 0,
+          preset: str | None = None):
+    """A composed experiment, as ``python -m torchparam.run`` builds it: the engagement task, or ``preset``.
+
+    Args:
+        explorer: the ``explorer=`` choice; ``None`` keeps the preset's.
+        preset: an ``experiment=`` preset (``tcds_meta``); ``None``: the default config.
+    """
     from hydra import compose, initialize_config_dir, initialize_config_module
 
     import torchparam.run as run_app  # registers the schemas and resolvers
-    from torchparam.loop import build_experiment
 
+    build_experiment = _build_experiment()
     conf = run_app.config_path()
-    overrides = [f"explorer={explorer}", f"runs={runs}", f"steps={steps}", f"device={device}",
-                 f"metrics.keep={metrics}", f"threads={threads}", f"compile={compile}"]
+    overrides = [f"experiment={preset}"] if preset else []
+    overrides += [f"explorer={explorer}"] if explorer else []
+    overrides += [f"runs={runs}", f"steps={steps}", f"device={device}", f"metrics.keep={metrics}",
+                  f"threads={threads}", f"compile={compile}"]
     if conf.startswith("pkg://"):
         ctx = initialize_config_module(config_module=conf[len("pkg://"):], version_base="1.3")
     else:
@@ -85,15 +114,15 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def measure_library(explorer: str, runs: int, steps: int, device: str, metrics: str = "all", threads: int = 1,
-                    rounds: int = 5, side_by_side: bool = False, compile: int = 0) -> dict:
+def measure_library(explorer: str | None, runs: int, steps: int, device: str, metrics: str = "all", threads: int = 1,
+                    rounds: int = 5, side_by_side: bool = False, compile: int = 0, preset: str | None = None) -> dict:
     """Time the step loop of one experiment in ``rounds`` segments (the reference between them if asked).
 
     The warm-up (first-call overheads, buffer allocation, and with ``compile`` the compilation) is
     not timed; its wall time is reported as ``warmup_s``.
     """
     warmup = 2 * compile if compile else WARMUP
-    exp = build(explorer, runs, steps + warmup + compile, device, metrics, threads, compile)
+    exp = build(explorer, runs, steps + warmup + compile, device, metrics, threads, compile, preset)
     start = time.perf_counter()
     while exp.t < warmup:
         exp.step()
@@ -118,6 +147,50 @@ def measure_library(explorer: str, runs: int, steps: int, device: str, metrics: 
         rec["reference_agent_steps_per_s"] = statistics.median(reference)
         rec["speedup_vs_reference"] = statistics.median(lib / ref for lib, ref in zip(rates, reference))
     return rec
+
+
+def dir_bytes(path: Path) -> int:
+    """Bytes of all files under ``path``."""
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def measure_e2e(preset: str = E2E_PRESET, runs: int = E2E_RUNS, steps: int | None = None, device: str = "cpu",
+                metrics: str = "all", threads: int = 1, compile: int = 0) -> dict:
+    """Run ``python -m torchparam.run experiment=<preset>`` in a child process and measure it whole.
+
+    Call it in a process that has started no other child: the peak memory is ``RUSAGE_CHILDREN``'s,
+    the largest child this process waited for.
+
+    Args:
+        steps: ``None`` keeps the preset's.
+
+    Returns:
+        Wall time, agent-steps/s (runs x steps / wall), the child's peak RSS and CPU time, the bytes of
+        the run directory and of ``metrics.npz``, and their ratio.
+
+    Raises:
+        RuntimeError: the CLI failed (its last stderr line is in the message).
+    """
+    from omegaconf import OmegaConf
+
+    with tempfile.TemporaryDirectory(prefix="torchparam-e2e-") as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "torchparam.run", f"experiment={preset}", f"runs={runs}", f"device={device}",
+               f"metrics.keep={metrics}", f"threads={threads}", f"compile={compile}", f"hydra.run.dir={out}"]
+        cmd += [f"steps={steps}"] if steps is not None else []
+        start = time.perf_counter()
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - start
+        if res.returncode != 0:
+            last = res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit status {res.returncode}"
+            raise RuntimeError(f"python -m torchparam.run experiment={preset} runs={runs} failed: {last}")
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        steps = int(OmegaConf.load(out / ".hydra" / "config.yaml").steps)
+        written, npz = dir_bytes(out), (out / "metrics.npz").stat().st_size
+    return {"preset": preset, "runs": runs, "steps": steps, "wall_s": round(wall, 2),
+            "agent_steps_per_s": runs * steps / wall, "peak_rss_mb": round(usage.ru_maxrss / 1024.0, 1),
+            "child_cpu_s": round(usage.ru_utime + usage.ru_stime, 2), "bytes_written": written,
+            "metrics_npz_bytes": npz, "bytes_written_per_metrics_npz": round(written / npz, 3)}
 
 
 def measure_reference(steps: int, device: str = "cpu", seed: int = 0) -> dict:
@@ -171,6 +244,18 @@ def one(args: argparse.Namespace) -> dict:
     import torch
 
     torch.set_num_threads(args.threads)
+    if args.explorer == "e2e":
+        rec = measure_e2e(args.preset, args.runs, args.e2e_steps, args.device, args.metrics, args.threads,
+                          args.compile)
+        return {"explorer": "e2e", "device": args.device, "metrics": args.metrics, "threads": args.threads,
+                "compile": args.compile, **rec, **machine()}
+    if args.explorer == "preset":  # the step loop of the e2e row's preset
+        rec = measure_library(None, args.runs, args.steps, args.device, args.metrics, args.threads, args.rounds,
+                              compile=args.compile, preset=args.preset)
+        return {"explorer": "preset", "preset": args.preset, "runs": args.runs, "steps": args.steps,
+                "device": args.device, "agent_steps_per_s": rec.pop("agent_steps_per_s"),
+                "peak_rss_mb": round(peak_rss_mb(), 1), "metrics": args.metrics, "threads": args.threads,
+                "compile": args.compile, **rec, **machine()}
     if args.explorer == "reference":
         rates = [measure_reference(max(args.steps // args.rounds, 100), args.device)["agent_steps_per_s"]
                  for _ in range(args.rounds)]
@@ -186,6 +271,13 @@ def one(args: argparse.Namespace) -> dict:
 
 def row_line(rec: dict) -> str:
     ratio = f"{rec['speedup_vs_reference']:.2f}x ref" if "speedup_vs_reference" in rec else ""
+    if rec["explorer"] == "e2e":
+        ratio = (f"{rec['preset']}, {rec['wall_s']:.1f} s, {rec['bytes_written'] / 1e6:,.1f} MB written "
+                 f"({rec['bytes_written_per_metrics_npz']:.2f}x metrics.npz)")
+        if "e2e_vs_step_loop" in rec:
+            ratio += f", {rec['e2e_vs_step_loop']:.2f}x step loop"
+    elif rec["explorer"] == "preset":
+        ratio = f"{rec['preset']} step loop"
     return (f"{rec['explorer']:>10} {rec['runs']:>6} {rec['steps']:>6} {rec['agent_steps_per_s']:>15,.0f} "
             f"{rec['peak_rss_mb']:>12,.0f} {rec['load_avg_1min']:>6.2f}  {ratio}")
 
@@ -207,6 +299,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--side-by-side", action="store_true",
                         help="only the reference and the one-run library rows, interleaved in one process each")
     parser.add_argument("--no-reference", action="store_true", help="skip the reference row")
+    parser.add_argument("--e2e", action="store_true",
+                        help="only the end-to-end CLI row and the step-loop row of its preset at the same runs")
+    parser.add_argument("--no-e2e", action="store_true", help="leave the end-to-end row out of the default table")
+    parser.add_argument("--preset", default=E2E_PRESET, help=f"experiment= preset of the e2e row ({E2E_PRESET})")
+    parser.add_argument("--e2e-runs", type=int, default=E2E_RUNS, help=f"runs of the e2e row (default {E2E_RUNS})")
+    parser.add_argument("--e2e-steps", type=int, default=None, help="steps of the e2e row (default: the preset's)")
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--explorer", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -224,8 +322,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     runs = [1] if args.side_by_side else [int(r) for r in args.runs.split(",")] if args.runs else \
         list(QUICK_RUNS if args.quick else RUNS)
-    rows = [] if args.no_reference else [("reference", 1)]
-    rows += [(ex, r) for ex in args.explorers.split(",") for r in runs]
+    rows = [] if args.no_reference or args.e2e else [("reference", 1)]
+    rows += [] if args.e2e else [(ex, r) for ex in args.explorers.split(",") for r in runs]
+    default_table = not (args.quick or args.side_by_side or args.runs or args.explorers != ",".join(EXPLORERS))
+    if args.e2e or (default_table and not args.no_e2e):
+        rows += [("preset", args.e2e_runs), ("e2e", args.e2e_runs)]  # the step loop first: the e2e row's ratio
     info = machine()
     print(f"torchparam bench: {info['cpu']}, {info['cores']} cores, torch {info['torch']}, python {info['python']}, "
           f"device {args.device}, metrics {args.metrics}, threads {args.threads}, compile {args.compile}, "
@@ -237,8 +338,10 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, "-m", "torchparam.bench", "--one", "--explorer", explorer, "--runs", str(r),
                "--steps", str(args.steps), "--device", args.device, "--metrics", args.metrics,
                "--threads", str(args.threads), "--rounds", str(args.rounds), "--compile", str(args.compile)]
-        if r == 1 and explorer != "reference":
+        if r == 1 and explorer not in ("reference", "e2e", "preset"):
             cmd.append("--side-by-side")
+        if explorer in ("e2e", "preset"):
+            cmd += ["--preset", args.preset] + (["--e2e-steps", str(args.e2e_steps)] if args.e2e_steps else [])
         env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
         res = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if res.returncode != 0:
@@ -247,6 +350,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{explorer:>10} {r:>6} failed: {last}")
             continue
         rec = json.loads(res.stdout.strip().splitlines()[-1])
+        loop = next((x for x in records if x["explorer"] == "preset" and x["runs"] == r), None)
+        if explorer == "e2e" and loop is not None:
+            rec["step_loop_agent_steps_per_s"] = loop["agent_steps_per_s"]
+            rec["e2e_vs_step_loop"] = rec["agent_steps_per_s"] / loop["agent_steps_per_s"]
         records.append(rec)
         print(row_line(rec), flush=True)
     if args.json:

@@ -1,6 +1,8 @@
 """``python -m torchparam.report``: grouping jobs into models, pooled statistics, failed jobs, errors."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -220,3 +222,119 @@ def test_a_grid_on_the_run_axis_splits_into_one_model_per_grid_point_pooled_acro
     pooled = np.concatenate([c[2:] for c in curves])
     assert result["models"][1]["mean"] == pytest.approx(pooled.mean(), rel=1e-6)
     assert result["notes"] == []
+
+
+# ---------------------------------------------------------------- real jobs written by the CLI
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = ("figure=false", "checkpoint=false", "progress=false")
+
+
+def cli_job(path: Path, *overrides: str) -> dict:
+    """Run ``python -m torchparam.run`` into ``path``; return its metrics.npz arrays."""
+    cmd = [sys.executable, "-m", "torchparam.run", *overrides, *QUIET, f"hydra.run.dir={path}"]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    with np.load(path / "metrics.npz") as data:
+        return dict(data)
+
+
+def segment_means(arrays: dict, key: str = "engagement") -> np.ndarray:
+    """Each run's mean, by hand, from the per-run segment sums that metrics.keep=mean writes."""
+    segments = len(arrays["segment_start"])
+    sums = arrays[f"{key}_segment_sum"].reshape(segments, -1).sum(0)
+    return sums / arrays[f"{key}_segment_count"].reshape(segments, -1).sum(0)
+
+
+@pytest.fixture(scope="module")
+def cli_jobs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    return root, {
+        "mean": cli_job(root / "pool" / "mean", "runs=3", "steps=60", "seed=0", "metrics.keep=mean"),
+        "full": cli_job(root / "pool" / "full", "runs=4", "steps=60", "seed=1"),
+        "grid": cli_job(root / "grid" / "0", "runs=2", "steps=60", "metrics.keep=mean", "+sweep.explorer.sigma=[5,19]"),
+    }
+
+
+def test_a_keep_mean_job_counts_and_spreads_its_runs_from_the_segment_sums(cli_jobs, tmp_path):
+    root, arrays = cli_jobs
+    assert report.main([str(root / "pool" / "mean"), "--out", str(tmp_path)]) == 0
+    (model,) = read_json(tmp_path)["models"]
+    per_run = segment_means(arrays["mean"])
+    assert arrays["mean"]["engagement"].shape == (1, 60) and len(per_run) == 3
+    assert model["runs"] == 3  # the report read the [1, T] mean as one run with sd 0
+    assert model["mean"] == pytest.approx(per_run.mean(), rel=1e-9)
+    assert model["sd_over_runs"] == pytest.approx(per_run.std(), rel=1e-9) and model["sd_over_runs"] > 0
+    written = json.loads((root / "pool" / "mean" / "summary.json").read_text())
+    assert (model["mean"], model["sd_over_runs"]) == pytest.approx(
+        (written["mean_engagement"], written["sd_engagement_over_runs"]), rel=1e-12)
+    assert "metrics.keep=mean" in read_json(tmp_path)["notes"][0]
+
+
+def test_a_keep_mean_job_pooled_with_a_full_job_adds_its_true_number_of_runs(cli_jobs, tmp_path):
+    root, arrays = cli_jobs
+    assert report.main([str(root / "pool"), "--out", str(tmp_path)]) == 0
+    (model,) = read_json(tmp_path)["models"]
+    per_run = np.concatenate([arrays["full"]["engagement"].astype(np.float64).mean(1), segment_means(arrays["mean"])])
+    assert model["runs"] == 4 + 3 and model["jobs"] == ["full", "mean"]
+    assert model["mean"] == pytest.approx(per_run.mean(), rel=1e-6)
+    assert model["sd_over_runs"] == pytest.approx(per_run.std(), abs=1e-6)  # float32 per-run means of the full job
+    assert (tmp_path / "report.png").is_file()
+
+
+def test_a_keep_mean_run_axis_sweep_keeps_its_grid_points_apart(cli_jobs, tmp_path):
+    root, arrays = cli_jobs
+    assert report.main([str(root / "grid"), "--out", str(tmp_path)]) == 0
+    result = read_json(tmp_path)
+    sigma, per_run = arrays["grid"]["sweep_explorer.sigma"], segment_means(arrays["grid"])
+    assert sigma.tolist() == [5.0, 5.0, 19.0, 19.0]
+    assert [(m["label"], m["runs"]) for m in result["models"]] == [("fixed explorer.sigma=5", 2),
+                                                                    ("fixed explorer.sigma=19", 2)]
+    for model, value in zip(result["models"], (5.0, 19.0)):
+        assert model["mean"] == pytest.approx(per_run[sigma == value].mean(), rel=1e-9)
+        assert model["sd_over_runs"] == pytest.approx(per_run[sigma == value].std(), rel=1e-9)
+    assert all("report.png does not draw it" in note for note in result["notes"]) and len(result["notes"]) == 2
+    assert result["figures"] == {}
+
+
+def test_a_keep_mean_job_without_segment_sums_is_refused_naming_what_is_missing(tmp_path):
+    make_job(tmp_path / "0", runs=1)
+    config = yaml.safe_load((tmp_path / "0" / ".hydra" / "config.yaml").read_text())
+    (tmp_path / "0" / ".hydra" / "config.yaml").write_text(yaml.safe_dump({**config, "metrics": {"keep": "mean"}}))
+    make_job(tmp_path / "1", seed=1)
+    assert report.main([str(tmp_path)]) == 0
+    result = read_json(tmp_path / "report")
+    assert [m["jobs"] for m in result["models"]] == [["1"]]
+    (failed,) = result["failed"]
+    assert failed["job"] == "0" and "metrics.keep=mean, but metrics.npz has no 'engagement_segment_sum'" in \
+        failed["reason"]
+
+
+def test_episodic_jobs_rank_by_episode_return_and_mixed_tasks_get_a_table_each(cli_jobs, tmp_path):
+    root, _ = cli_jobs
+    platform = cli_job(tmp_path / "jobs" / "platform", "experiment=platform_meta", "runs=2", "steps=200")
+    cli_job(tmp_path / "jobs" / "engagement", "runs=2", "steps=60")
+    assert report.main([str(tmp_path / "jobs"), "--out", str(tmp_path / "out")]) == 0
+    result = read_json(tmp_path / "out")
+    engagement, episodic = result["models"]
+    per_run = np.nanmean(platform["episode_return"].astype(np.float64), axis=1)
+    assert (episodic["metric"], episodic["runs"]) == ("episode_return", 2)  # it was the per-step reward
+    assert episodic["mean"] == pytest.approx(per_run.mean(), rel=1e-6)  # summary.json's float32 per-run means
+    assert episodic["sd_over_runs"] == pytest.approx(per_run.std(), abs=1e-6)
+    written = json.loads((tmp_path / "jobs" / "platform" / "summary.json").read_text())
+    assert episodic["mean"] == pytest.approx(written["mean_episode_return"], rel=1e-12)
+    assert engagement["metric"] == "engagement"
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| model | runs | jobs | mean engagement |" in md and "| model | runs | jobs | mean episode_return |" in md
+    assert result["figures"] == {"engagement": "report.png", "episode_return": "report_episode_return.png"}
+    assert (tmp_path / "out" / "report_episode_return.png").stat().st_size > 10_000
+
+
+def test_run_axis_sweep_arrays_that_are_not_one_per_run_are_refused_not_merged(tmp_path):
+    make_job(tmp_path / "0", runs=4, grid={"explorer.sigma": [5.0, 19.0]})
+    make_job(tmp_path / "1", seed=1)
+    assert report.main([str(tmp_path)]) == 0
+    result = read_json(tmp_path / "report")
+    assert [m["jobs"] for m in result["models"]] == [["1"]]
+    assert result["failed"][0]["reason"] == ("run-axis sweep arrays 'sweep_explorer.sigma' [2] are not one value per "
+                                             "run [4]: its grid points cannot be told apart")

@@ -12,6 +12,7 @@ from hydra import compose, initialize_config_dir
 import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
 from torchparam.envs.gym_adapter import ActionLayout, GymAdapter, ObservationLayout, ScaledParams, platform
 from torchparam.envs.platform import BatchedPlatform
+from torchparam.errors import ConfigError
 from torchparam.loop import run_experiment
 from torchparam.spaces import ParamAction
 
@@ -45,7 +46,8 @@ class Counter(gymnasium.Env):
 
 gymnasium.register("test/Counter-v0", entry_point=Counter)
 gymnasium.register("test/CounterOneOf-v0", entry_point=lambda **kw: Counter(
-    action_space=spaces.OneOf((spaces.Box(-1.0, 1.0, (1,), np.float32), spaces.Box(0.0, 10.0, (2,), np.float32))), **kw))
+    action_space=spaces.OneOf((spaces.Box(-1.0, 1.0, (1,), np.float32), spaces.Box(0.0, 10.0, (2,), np.float32))),
+    **kw))
 
 
 def act(kind, param):
@@ -121,7 +123,8 @@ def test_rescaled_parameters_map_minus_one_and_one_onto_the_box():
     env.step(act([1, 1], [[-1.0, 1.0], [0.0, 0.5]]))
     assert Counter.received[0][1][1].tolist() == [0.0, 10.0] and Counter.received[1][1][1].tolist() == [5.0, 7.5]
     wrapped = ScaledParams(BatchedPlatform(1))
-    assert wrapped.native(torch.tensor([0, 1, 2]), torch.tensor([[1.0], [-1.0], [0.0]])).tolist() == [[30.0], [0.0], [215.0]]
+    native = wrapped.native(torch.tensor([0, 1, 2]), torch.tensor([[1.0], [-1.0], [0.0]]))
+    assert native.tolist() == [[30.0], [0.0], [215.0]]
 
 
 # --------------------------------------------------------------------------------------------
@@ -174,13 +177,39 @@ def test_seeds_reproduce_and_differ():
     assert not torch.equal(both[:, 0], both[:, 1])  # copy i is seeded with seed + i
 
 
-def test_bad_options_raise_naming_the_key():
-    for kwargs, message in (({"vectorization": "gpu"}, "env.vectorization must be one of"),
-                            ({"max_episode_steps": 0}, "env.max_episode_steps must be a positive integer or null"),
-                            ({"seed": 1.5}, "env.seed must be an integer >= 0 or null"),
-                            ({"seed": -1}, "env.seed must be an integer >= 0 or null")):
-        with pytest.raises(ValueError, match=message):
-            GymAdapter(1, id="test/Counter-v0", **kwargs)
+@pytest.mark.parametrize("kwargs, message", [
+    ({"vectorization": "gpu"}, "env.vectorization must be one of ['sync', 'async'], got 'gpu'"),
+    ({"max_episode_steps": 0}, "env.max_episode_steps must be an integer >= 1 or null, got 0"),
+    ({"max_episode_steps": 2.5}, "env.max_episode_steps must be an integer >= 1 or null, got 2.5"),
+    ({"max_episode_steps": True}, "env.max_episode_steps must be an integer >= 1 or null, got True"),
+    ({"seed": 1.5}, "env.seed must be an integer >= 0 or null, got 1.5"),
+    ({"seed": -1}, "env.seed must be an integer >= 0 or null, got -1"),
+    ({"rescale": "yes"}, "env.rescale must be true or false, got 'yes'"),
+    ({"id": ""}, "env.id must be a Gymnasium environment id (a non-empty string), got ''"),
+    ({"id": 3}, "env.id must be a Gymnasium environment id (a non-empty string), got 3"),
+    ({"make_kwargs": [1, 2]}, "env.make_kwargs must be a mapping of keyword arguments or null, got [1, 2]"),
+    ({"id": "NoSuchEnv-v9"}, "env.id must be a registered Gymnasium environment id, got 'NoSuchEnv-v9'"),
+])
+def test_bad_options_raise_naming_the_key(kwargs, message):
+    with pytest.raises(ConfigError) as err:
+        GymAdapter(1, **{"id": "test/Counter-v0", **kwargs})
+    assert message in str(err.value)
+
+
+def test_runs_must_be_a_positive_integer():
+    for runs in (0, 1.5, True):
+        with pytest.raises(ConfigError, match="runs must be a positive integer"):
+            GymAdapter(runs, id="test/Counter-v0")
+
+
+def test_platform_option_checks_its_arguments():
+    for kwargs, message in (({"rescale": 1}, "env.rescale must be true or false, got 1"),
+                            ({"max_steps": 0}, "env.max_steps must be a positive integer, got 0"),
+                            ({"max_steps": 10.5}, "env.max_steps must be a positive integer, got 10.5"),
+                            ({"noise": "off"}, "env.noise must be true or false, got 'off'")):
+        with pytest.raises(ConfigError) as err:
+            platform(2, **kwargs)
+        assert message in str(err.value)
 
 
 def test_platform_runs_through_the_adapter_in_the_experiment_loop(tmp_path):
@@ -231,7 +260,8 @@ class ReferencePlatform:
         return (s + [20, 0, 0, 30, 0, 0, 0, 0, 0]) / [1055, 100, 1035, 60, 275, 275, 235, 1035, 1]
 
     def on_platforms(self):
-        return any(-self.SIZE[0] <= self.pos[0] - p[0] <= s[0] and self.pos[1] - p[1] == s[1] for p, s in self.PLATFORMS)
+        return any(-self.SIZE[0] <= self.pos[0] - p[0] <= s[0] and self.pos[1] - p[1] == s[1]
+                   for p, s in self.PLATFORMS)
 
     def accelerate(self, accel):
         accel = np.clip(accel, (-self.MAX_DDX, -self.MAX_DDY), (self.MAX_DDX, self.MAX_DDY))
@@ -323,7 +353,7 @@ def reference_episodes(policy, episodes, seed, max_steps=200):
     for e in range(episodes):
         env = ReferencePlatform(seed * 1000 + e)
         obs, total = env.reset(), 0.0
-        for t in range(1, max_steps + 1):
+        for t in range(1, max_steps + 1):  # noqa: B007  (t is the episode length after the loop)
             obs, reward, terminal = env.step(*policy(obs, rng))
             total += reward
             if terminal:

@@ -27,6 +27,7 @@ from torchparam.envs.platform import (  # noqa: E402
     PlatformEnv,
     register_platform,
 )
+from torchparam.errors import ConfigError  # noqa: E402
 from torchparam.spaces import ParamAction  # noqa: E402
 
 HIGH = (30.0, 720.0, 430.0)
@@ -45,7 +46,8 @@ def gym_action(kind: int, dx: float):
 
 
 def batched_action(kind, dx, dtype=torch.float32) -> ParamAction:
-    return ParamAction(torch.as_tensor(np.asarray(kind), dtype=torch.long), torch.as_tensor(np.asarray(dx), dtype=dtype)[:, None])
+    return ParamAction(torch.as_tensor(np.asarray(kind), dtype=torch.long),
+                       torch.as_tensor(np.asarray(dx), dtype=dtype)[:, None])
 
 
 @lru_cache(maxsize=1)
@@ -361,7 +363,8 @@ def test_batched_matches_gym_env_exactly_under_identical_noise(monkeypatch):
         )
         rng = np.random.default_rng(0)
         env, benv = PlatformEnv(), BatchedPlatform(1, dtype=torch.float64)
-        obs, bobs = env.reset(seed=0)[0], benv.reset()
+        obs = env.reset(seed=0)[0]
+        benv.reset()
         for t in range(40):
             if t % 2:
                 kind, dx = scripted_policy(obs[None])
@@ -482,6 +485,26 @@ def test_invalid_actions_raise_clear_errors():
         PlatformEnv(max_steps=0)
     with pytest.raises(ValueError, match="render_mode"):
         PlatformEnv(render_mode="human")
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: PlatformEnv(max_steps=2.5), "PlatformEnv.max_steps must be a positive integer, got 2.5"),
+    (lambda: PlatformEnv(max_steps=True), "PlatformEnv.max_steps must be a positive integer, got True"),
+    (lambda: PlatformEnv(noise="no"), "PlatformEnv.noise must be true or false, got 'no'"),
+    (lambda: PlatformEnv(render_mode="human"), "PlatformEnv.render_mode must be None or 'rgb_array', got 'human'"),
+    (lambda: BatchedPlatform(1.5), "runs must be a positive integer, got 1.5"),
+    (lambda: BatchedPlatform(2, max_steps=0.5), "env.max_steps must be a positive integer, got 0.5"),
+    (lambda: BatchedPlatform(2, noise=1), "env.noise must be true or false, got 1"),
+    (lambda: BatchedPlatform(2, dtype=torch.long), "dtype must be a floating torch dtype, got torch.int64"),
+])
+def test_bad_arguments_raise_a_config_error_naming_them(make, message):
+    with pytest.raises(ConfigError) as err:
+        make()
+    assert message in str(err.value)
+
+
+def test_numpy_integers_are_accepted_as_max_steps():
+    assert PlatformEnv(max_steps=np.int64(5)).max_steps == 5
 
 
 def test_rgb_array_render_draws_the_scene():

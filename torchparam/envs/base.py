@@ -25,6 +25,16 @@ def positive_int(key: str, value: Any) -> int:
         raise ConfigError(f"{key} must be a positive integer, got {value!r}") from None
 
 
+def nullable(check: Number, key: str, value: Any) -> Any:
+    """``None`` as it is, anything else through ``check``; the refusal says that null would do too."""
+    if value is None:
+        return None
+    try:
+        return check(key, value)
+    except ConfigError:
+        raise ConfigError(f"{key} must be {check.expected} or null, got {value!r}") from None
+
+
 def flag(key: str, value: Any) -> bool:
     """``value`` if it is a bool; a :class:`ConfigError` otherwise (``"no"`` or ``0`` would read as a choice)."""
     if not isinstance(value, bool):

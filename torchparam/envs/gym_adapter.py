@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -12,7 +13,9 @@ from gymnasium import spaces
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 from torch import Tensor
 
-from torchparam.envs.base import StepResult, TensorEnv
+from torchparam.checks import Number, choice
+from torchparam.envs.base import StepResult, TensorEnv, flag, nullable, positive_int
+from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 VECTORIZATIONS = ("sync", "async")
@@ -43,10 +46,12 @@ class ActionLayout:
         self.space = space
         if isinstance(space, spaces.OneOf):
             self.kind, boxes = "oneof", list(space.spaces)
-        elif isinstance(space, spaces.Tuple) and len(space.spaces) == 2 and isinstance(space.spaces[0], spaces.Discrete):
+        elif (isinstance(space, spaces.Tuple) and len(space.spaces) == 2
+              and isinstance(space.spaces[0], spaces.Discrete)):
             k, params = space.spaces[0].n, space.spaces[1]
             if space.spaces[0].start != 0:
-                raise ValueError(f"env=gym: the Discrete action of {space} must start at 0, got start={space.spaces[0].start}")
+                raise ValueError(f"env=gym: the Discrete action of {space} must start at 0, "
+                                 f"got start={space.spaces[0].start}")
             if isinstance(params, spaces.Tuple):
                 if len(params.spaces) != k:
                     raise ValueError(f"env=gym: {space} has {k} discrete actions but {len(params.spaces)} parameter "
@@ -114,7 +119,8 @@ class ObservationLayout:
             flat = None
         if not isinstance(flat, spaces.Box):
             raise ValueError(f"env=gym: unsupported observation space {space}; expected one that flattens to a "
-                             f"fixed-size vector (Box, Discrete, MultiDiscrete, MultiBinary, Text, or Tuple/Dict of those)")
+                             "fixed-size vector (Box, Discrete, MultiDiscrete, MultiBinary, Text, or Tuple/Dict "
+                             "of those)")
         self.dim = int(flat.shape[0])
 
     def __call__(self, batch: Any, runs: int) -> np.ndarray:
@@ -198,7 +204,8 @@ class GymAdapter(TensorEnv):
         device: where the tensors live.
 
     Raises:
-        ValueError: unsupported action or observation spaces (naming the space found), bad options.
+        ValueError: unsupported action or observation spaces (naming the space found).
+        ConfigError: an option that cannot work (naming the key, what was expected and what came).
 
     >>> env = GymAdapter(2, id="torchparam/Platform-v0", seed=0)
     >>> env.space.num_actions, env.space.num_params, env.reset().shape
@@ -208,24 +215,23 @@ class GymAdapter(TensorEnv):
     def __init__(self, runs: int, *, id: str = "torchparam/Platform-v0", make_kwargs: Mapping[str, Any] | None = None,
                  max_episode_steps: int | None = None, vectorization: str = "sync", seed: int | None = None,
                  rescale: bool = False, device: str | torch.device = "cpu"):
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise ValueError(f"runs must be a positive integer, got {runs!r}")
-        if vectorization not in VECTORIZATIONS:
-            raise ValueError(f"env.vectorization must be one of {list(VECTORIZATIONS)}, got {vectorization!r}")
-        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int)
-                                              or max_episode_steps < 1):
-            raise ValueError(f"env.max_episode_steps must be a positive integer or null, got {max_episode_steps!r}")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-            raise ValueError(f"env.seed must be an integer >= 0 or null, got {seed!r}")
-        if not isinstance(id, str) or not id:
-            raise ValueError(f"env.id must be a Gymnasium environment id, got {id!r}")
+        runs = positive_int("runs", runs)
+        vectorization = choice("env.vectorization", vectorization, VECTORIZATIONS)
+        max_episode_steps = nullable(Number(integer=True, ge=1), "env.max_episode_steps", max_episode_steps)
+        seed = nullable(Number(integer=True, ge=0), "env.seed", seed)
+        rescale = flag("env.rescale", rescale)
+        if not isinstance(id, str) or not id.strip():
+            raise ConfigError(f"env.id must be a Gymnasium environment id (a non-empty string), got {id!r}")
+        if make_kwargs is not None and not (isinstance(make_kwargs, Mapping)
+                                            and all(isinstance(k, str) for k in make_kwargs)):
+            raise ConfigError(f"env.make_kwargs must be a mapping of keyword arguments or null, got {make_kwargs!r}")
         kwargs = dict(make_kwargs or {})
         if max_episode_steps is not None:
             kwargs["max_episode_steps"] = max_episode_steps
         try:
             probe = gymnasium.make(id, **kwargs)
         except gymnasium.error.Error as err:
-            raise ValueError(f"env.id must be a registered Gymnasium environment id, got {id!r} ({err})") from None
+            raise ConfigError(f"env.id must be a registered Gymnasium environment id, got {id!r} ({err})") from None
         try:
             self.layout = ActionLayout(probe.action_space)
             self.obs_layout = ObservationLayout(probe.observation_space)
@@ -329,5 +335,6 @@ def platform(runs: int, *, max_steps: int = 200, noise: bool = True, rescale: bo
     """
     from torchparam.envs.platform import BatchedPlatform
 
+    rescale = flag("env.rescale", rescale)
     env = BatchedPlatform(runs, max_steps=max_steps, noise=noise, device=device)
     return ScaledParams(env) if rescale else env

@@ -11,7 +11,8 @@ import torch
 from gymnasium import spaces
 from torch import Tensor
 
-from torchparam.envs.base import StepResult, TensorEnv
+from torchparam.envs.base import StepResult, TensorEnv, flag, positive_int
+from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 # --------------------------------------------------------------------------------------------
@@ -102,8 +103,11 @@ class PlatformEnv(gymnasium.Env):
 
     Args:
         render_mode: ``None`` or ``"rgb_array"`` (a plain numpy drawing of the current state).
-        max_steps: macro steps before truncation.
+        max_steps: macro steps before truncation (a positive integer).
         noise: draw the reference's noise; ``False`` makes the dynamics deterministic.
+
+    Raises:
+        ConfigError: an argument that cannot work; the message names it.
 
     >>> env = PlatformEnv()
     >>> obs, info = env.reset(seed=0)
@@ -116,12 +120,10 @@ class PlatformEnv(gymnasium.Env):
 
     def __init__(self, render_mode: str | None = None, *, max_steps: int = MAX_STEPS, noise: bool = True):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"PlatformEnv: render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
-            raise ValueError(f"PlatformEnv: max_steps must be a positive integer, got {max_steps!r}")
+            raise ConfigError(f"PlatformEnv.render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self.max_steps = int(max_steps)
-        self.noise = bool(noise)
+        self.max_steps = positive_int("PlatformEnv.max_steps", max_steps)
+        self.noise = flag("PlatformEnv.noise", noise)
         self.action_space = spaces.Tuple(
             (
                 spaces.Discrete(3),
@@ -361,6 +363,9 @@ class BatchedPlatform(TensorEnv):
         dtype: floating dtype of the state and the observations.
         noise: draw the reference's noise; ``False`` makes the dynamics deterministic.
 
+    Raises:
+        ConfigError: an argument that cannot work (``runs``, ``env.max_steps``, ``env.noise``, ``dtype``).
+
     >>> env = BatchedPlatform(2)
     >>> obs = env.reset()
     >>> result = env.step(ParamAction(torch.tensor([0, 2]), torch.tensor([[30.0], [200.0]])))
@@ -371,13 +376,12 @@ class BatchedPlatform(TensorEnv):
     obs_dim: int = OBS_DIM
 
     def __init__(self, runs: int, *, max_steps: int = MAX_STEPS, device="cpu", dtype=torch.float32, noise: bool = True):
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise ValueError(f"BatchedPlatform: runs must be a positive integer, got {runs!r}")
-        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-            raise ValueError(f"BatchedPlatform: max_steps must be a positive integer, got {max_steps!r}")
+        runs = positive_int("runs", runs)
+        max_steps = positive_int("env.max_steps", max_steps)
+        noise = flag("env.noise", noise)
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-            raise ValueError(f"BatchedPlatform: dtype must be a floating torch dtype, got {dtype!r}")
-        self.runs, self.max_steps, self.noise = runs, max_steps, bool(noise)
+            raise ConfigError(f"BatchedPlatform: dtype must be a floating torch dtype, got {dtype!r}")
+        self.runs, self.max_steps, self.noise = runs, max_steps, noise
         device = torch.device(device)
         self.space = ParamActionSpace(
             torch.tensor(PARAM_LOW).unsqueeze(1), torch.tensor(PARAM_HIGH).unsqueeze(1)
@@ -432,8 +436,8 @@ class BatchedPlatform(TensorEnv):
         bad = ~((dx >= low[:, 0].to(dx.dtype)) & (dx <= high[:, 0].to(dx.dtype)))
         if bool(bad.any()):
             raise ValueError(
-                f"BatchedPlatform.step: param must lie within the chosen action's bounds {list(zip(PARAM_LOW, PARAM_HIGH))}, "
-                f"got {dx[bad].tolist()} for actions {kind[bad].tolist()}"
+                "BatchedPlatform.step: param must lie within the chosen action's bounds "
+                f"{list(zip(PARAM_LOW, PARAM_HIGH))}, got {dx[bad].tolist()} for actions {kind[bad].tolist()}"
             )
 
         x_start = self._x.clone()
@@ -485,13 +489,15 @@ class BatchedPlatform(TensorEnv):
         """
         missing = [key for key in self._STATE_KEYS if key not in state]
         if missing:
-            raise ValueError(f"BatchedPlatform.load_state_dict: missing keys {missing}, expected {list(self._STATE_KEYS)}")
+            raise ValueError(f"BatchedPlatform.load_state_dict: missing keys {missing}, "
+                             f"expected {list(self._STATE_KEYS)}")
         for key in self._STATE_KEYS:
             current = getattr(self, self._attr(key))
             value = torch.as_tensor(state[key])
             if value.shape != current.shape:
                 raise ValueError(
-                    f"BatchedPlatform.load_state_dict: {key!r} must have shape {tuple(current.shape)}, got {tuple(value.shape)}"
+                    f"BatchedPlatform.load_state_dict: {key!r} must have shape {tuple(current.shape)}, "
+                    f"got {tuple(value.shape)}"
                 )
             current.copy_(value.to(current.device, current.dtype))
 
@@ -569,7 +575,8 @@ class BatchedPlatform(TensorEnv):
             px, pw = PLATFORM_X[i], PLATFORM_WIDTH[i]
             hit = (px - ENTITY_WIDTH < x) & (x < px + pw) & (-ENTITY_HEIGHT < y) & (y < PLATFORM_HEIGHT)
             new_x = torch.where(x < px, px - ENTITY_WIDTH, torch.where(x > px + pw - ENTITY_WIDTH, px + pw, x))
-            new_y = torch.where(y < 0.0, -ENTITY_HEIGHT, torch.where(y > PLATFORM_HEIGHT - ENTITY_HEIGHT, PLATFORM_HEIGHT, y))
+            new_y = torch.where(y < 0.0, -ENTITY_HEIGHT,
+                                torch.where(y > PLATFORM_HEIGHT - ENTITY_HEIGHT, PLATFORM_HEIGHT, y))
             move_y = (new_x == x) | ((new_y != y) & ~((x - new_x).abs() < (y - new_y).abs()))
             x = torch.where(hit & ~move_y, new_x, x)
             y = torch.where(hit & move_y, new_y, y)

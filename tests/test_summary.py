@@ -106,9 +106,12 @@ def test_a_run_axis_sweep_is_grouped_by_its_values_best_first(arrays):
     assert other["mean_engagement"] == pytest.approx(2.75) and other["sd_engagement_over_runs"] == pytest.approx(0.75)
 
 
-def test_no_step_recorded_reports_the_configured_runs():
-    assert summarize({}, 0, runs=7) == {"runs": 7, "steps_done": 0, "metric": "engagement"}
-    assert headline(summarize({}, 0, runs=7)) == ("engagement", pytest.approx(math.nan, nan_ok=True))
+def test_no_step_recorded_reports_the_configured_runs_and_a_nan_headline():
+    assert summarize({"engagement": np.zeros((1, 0))}, 0, runs=7) == {"runs": 7, "steps_done": 0,
+                                                                      "metric": "engagement"}
+    assert summarize({}, 0, runs=7) == {"runs": 7, "steps_done": 0, "metric": "reward"}  # nothing recorded at all
+    metric, value = headline(summarize({}, 0, runs=7))
+    assert metric == "reward" and math.isnan(value)
 
 
 def test_the_headline_metric_is_engagement_then_episode_return_then_reward():

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
-from typing import Any, Iterable, Mapping
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from torchparam.summary import headline
 
 #: the config keys that describe a model and its task (the rest of the top level is bookkeeping)
 MODEL_GROUPS = ("env", "agent", "explorer")
@@ -49,3 +53,18 @@ def run_hparams(config: Mapping[str, Any], groups: Iterable[str] = MODEL_GROUPS,
     flat = flatten({group: config[group] for group in groups if group in config})
     flat.update({key: config[key] for key in keys if key in config})
     return {key: scalar(value) for key, value in flat.items()}
+
+
+def hparam_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
+    """The HParams metric of a run: its headline value (:func:`torchparam.summary.headline`), as Optuna and the CLI.
+
+    Returns:
+        ``{"summary/mean_<metric>": value}``, or ``{}`` when the run recorded no step (no value to compare).
+
+    >>> hparam_metrics({"metric": "episode_return", "mean_episode_return": 0.25, "mean_engagement": 9.0})
+    {'summary/mean_episode_return': 0.25}
+    >>> hparam_metrics({"metric": "engagement", "steps_done": 0})
+    {}
+    """
+    metric, value = headline(summary)
+    return {} if math.isnan(value) else {f"summary/mean_{metric}": value}

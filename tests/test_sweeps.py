@@ -137,7 +137,7 @@ def test_a_failing_trial_never_stops_the_optuna_study(tmp_path):
     assert report.main([str(tmp_path)]) == 0
     failed = json.loads((tmp_path / "report" / "report.json").read_text())["failed"]
     assert [f["job"] for f in failed] == refused
-    assert all(f["reason"].startswith("ConfigError: explorer.sigma must be > 0") for f in failed)
+    assert all(f["reason"].startswith("ConfigError: explorer.sigma must be a finite number > 0") for f in failed)
 
 
 # ------------------------------------------------------------------ HParams

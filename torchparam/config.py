@@ -10,20 +10,17 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
+from torchparam.checks import Number, choice, integer, number
 from torchparam.errors import ConfigError
 
 __all__ = ["ConfigError", "build", "check_run_config", "register_configs", "to_container"]
 
 
 @dataclass
-class EngagementEnvConfig:
-    """``env=engagement``: the paper's single-state task (see :class:`torchparam.envs.engagement.EngagementTask`)."""
+class EngagementDynamicsConfig:
+    """The engagement dynamics and reward shared by ``env=engagement`` and ``env=multi_context``."""
 
-    _target_: str = "torchparam.envs.engagement.EngagementTask"
     reward: str = "paper"
-    params: str = "continuous"
-    grid_points: int = 41
-    features: str = "bias"
     num_actions: int = 6
     low: float = -100.0
     high: float = 100.0
@@ -35,6 +32,16 @@ class EngagementEnvConfig:
     sigma_star: float = 10.0
     lam: float = 0.7
     switch_period: int = 1000
+
+
+@dataclass
+class EngagementEnvConfig(EngagementDynamicsConfig):
+    """``env=engagement``: the paper's single-state task (see :class:`torchparam.envs.engagement.EngagementTask`)."""
+
+    _target_: str = "torchparam.envs.engagement.EngagementTask"
+    params: str = "continuous"
+    grid_points: int = 41
+    features: str = "bias"
     alternate: List[Any] = field(
         default_factory=lambda: [{"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}]
     )
@@ -65,7 +72,7 @@ class PlatformEnvConfig:
 
 
 @dataclass
-class MultiContextEnvConfig:
+class MultiContextEnvConfig(EngagementDynamicsConfig):
     """``env=multi_context``: S contexts with their own optimal tuples (see :class:`torchparam.envs.multi_context.MultiContextEngagement`)."""
 
     _target_: str = "torchparam.envs.multi_context.MultiContextEngagement"
@@ -77,21 +84,9 @@ class MultiContextEnvConfig:
     context_mode: str = "cycle"
     context_period: int = 50
     context_prob: float = 0.02
-    switch_period: int = 1000
     stagger: bool = True
     alternate: Optional[List[Any]] = None
     schedule_seed: int = 0
-    reward: str = "paper"
-    num_actions: int = 6
-    low: float = -100.0
-    high: float = 100.0
-    e0: float = 5.0
-    e_min: float = 0.0
-    e_max: float = 10.0
-    eta_up: float = 0.1
-    eta_down: float = 0.05
-    sigma_star: float = 10.0
-    lam: float = 0.7
 
 
 @dataclass
@@ -222,6 +217,14 @@ class MetricsConfig:
     quantiles: List[float] = field(default_factory=lambda: [0.1, 0.5, 0.9])
     quantiles_of: List[str] = field(default_factory=lambda: ["engagement", "reward", "episode_return"])
     drop: List[str] = field(default_factory=list)
+    compress: bool = False
+
+
+@dataclass
+class DashboardConfig:
+    """``dashboard.*``: how much of the run TensorBoard gets (see :class:`torchparam.dashboard.Dashboard`)."""
+
+    points: int = 1000
 
 
 @dataclass
@@ -246,6 +249,7 @@ class RunConfig:
     compile: int = 0
     flush_denormal: bool = True
     metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig())
+    dashboard: DashboardConfig = field(default_factory=lambda: DashboardConfig())
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 
 
@@ -288,30 +292,35 @@ def build(node: DictConfig, **kwargs: Any) -> Any:
         raise
 
 
+#: the largest run axis and number of steps accepted (one int32 index of every recorded value)
+MAX_RUNS_TIMES_STEPS = 2**31 - 1
+#: torch.Generator.manual_seed accepts [-2**63, 2**64)
+SEED = Number(integer=True, ge=0, lt=2**64)
+
+
 def check_run_config(cfg: DictConfig) -> None:
     """Semantic checks of the top-level keys, before any work starts.
 
     Raises:
         ConfigError: naming the key, what was expected and what came.
     """
-    if cfg.threads < 0:
-        raise ConfigError(f"threads must be >= 0 (0: torch's default), got {cfg.threads}")
+    integer("threads", cfg.threads, ge=0)
+    SEED("seed", cfg.seed)
     for key in ("runs", "steps", "flush_every"):
-        value = cfg[key]
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ConfigError(f"{key} must be a positive integer, got {value!r}")
-    if isinstance(cfg.compile, bool) or not isinstance(cfg.compile, int) or cfg.compile < 0:
-        raise ConfigError(f"compile must be an integer >= 0 (0: eager; k: k steps per compiled call), "
-                          f"got {cfg.compile!r}")
+        integer(key, cfg[key], ge=1)
+    if cfg.runs * cfg.steps > MAX_RUNS_TIMES_STEPS:
+        raise ConfigError(f"runs x steps must be at most {MAX_RUNS_TIMES_STEPS:,} (one int32 index of every "
+                          f"recorded value), got {cfg.runs:,} x {cfg.steps:,}; run fewer runs per process "
+                          "(a Hydra multirun of seeds) or fewer steps")
+    integer("compile", cfg.compile, ge=0)
+    integer("checkpoint_every", cfg.checkpoint_every, ge=0)
     for key in ("flush_every", "checkpoint_every"):
         if cfg.compile and cfg[key] % cfg.compile:
             raise ConfigError(f"compile={cfg.compile} must divide {key}={cfg[key]} (the loop writes at chunk ends)")
-    if cfg.metrics.keep not in ("all", "mean"):
-        raise ConfigError(f"metrics.keep must be 'all' or 'mean', got {cfg.metrics.keep!r}")
-    if any(not 0.0 <= q <= 1.0 for q in cfg.metrics.quantiles):
-        raise ConfigError(f"metrics.quantiles must lie in [0, 1], got {list(cfg.metrics.quantiles)}")
-    if cfg.checkpoint_every < 0:
-        raise ConfigError(f"checkpoint_every must be >= 0 (0: only at the end), got {cfg.checkpoint_every}")
+    choice("metrics.keep", cfg.metrics.keep, ("all", "mean"))
+    for q in cfg.metrics.quantiles:
+        number("metrics.quantiles[]", q, ge=0.0, le=1.0)
+    integer("dashboard.points", cfg.dashboard.points, ge=0)
     device = str(cfg.device)
     if not (device == "cpu" or device.startswith("cuda")):
         raise ConfigError(f"device must be 'cpu' or 'cuda[:N]', got {device!r}")

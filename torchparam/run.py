@@ -13,8 +13,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from torchparam.config import ConfigError, register_configs
-from torchparam.loop import Interrupted, run_experiment
+from torchparam.app import Interrupted, run_experiment
+from torchparam.config import register_configs
+from torchparam.errors import CheckpointError, ConfigError, OutputError
+from torchparam.summary import headline
 
 
 def config_path() -> str:
@@ -27,11 +29,17 @@ def config_path() -> str:
     raise FileNotFoundError("torchparam: no configs found (neither a checkout's conf/ nor the package torchparam.conf)")
 
 
+def _resumable(resume: str | None) -> bool:
+    return bool(resume) and Path(str(resume)).is_dir()
+
+
 register_configs()
-# resume=RUN_DIR continues in RUN_DIR; Hydra's record of the resuming call goes to .hydra-resume/
-OmegaConf.register_new_resolver("tp_run_dir", lambda resume, default: resume or default, replace=True)
-OmegaConf.register_new_resolver("tp_output_subdir", lambda resume: ".hydra-resume" if resume else ".hydra",
+# resume=RUN_DIR continues in RUN_DIR. Hydra writes nothing there (no output subdir): a refused resume
+# must leave the run as it was, and an accepted one is recorded in .hydra-resume/ by the app. A
+# resume= that names no folder gets a fresh run directory, so the missing folder is not created.
+OmegaConf.register_new_resolver("tp_run_dir", lambda resume, default: resume if _resumable(resume) else default,
                                 replace=True)
+OmegaConf.register_new_resolver("tp_output_subdir", lambda resume: None if resume else ".hydra", replace=True)
 
 
 def _full_error() -> bool:
@@ -55,20 +63,31 @@ def _stop(code: int) -> None:
 
 @hydra.main(version_base="1.3", config_path=config_path(), config_name="config")
 def main(cfg: DictConfig) -> float | None:
-    """Run the experiment; return its mean engagement (or reward), the value Optuna sweeps maximise."""
+    """Run the experiment; return its headline metric (mean engagement, episode return or reward), which
+    Optuna sweeps maximise.
+
+    Exit codes: 0 done; 2 a config or checkpoint error (nothing was run); 3 a numerical stop
+    (everything up to it kept); 4 an artifact could not be written; 128 + N stopped by signal N.
+    """
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        summary = run_experiment(cfg, out_dir)
+        summary = run_experiment(cfg, out_dir, overrides=list(HydraConfig.get().overrides.task))
     except ConfigError as error:
         if _full_error():
             raise
-        print(f"torchparam: config error: {error}", file=sys.stderr)
+        kind = "checkpoint error" if isinstance(error, CheckpointError) else "config error"
+        print(f"torchparam: {kind}: {error}", file=sys.stderr)
         return _stop(2)
     except FloatingPointError as error:  # the finite guard or the Kalman filter: a numerical failure, artifacts kept
         if _full_error():
             raise
         print(f"torchparam: stopped: {error}; everything recorded up to then is in {out_dir}", file=sys.stderr)
         return _stop(3)
+    except OutputError as error:
+        if _full_error():
+            raise
+        print(f"torchparam: stopped: {error}; what was written before is kept in {out_dir}", file=sys.stderr)
+        return _stop(4)
     except Interrupted as stop:
         print(f"torchparam: {stop}; everything up to step {stop.step} is saved in {stop.out_dir}", file=sys.stderr)
         print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)
@@ -79,8 +98,7 @@ def main(cfg: DictConfig) -> float | None:
         print(f"torchparam: job failed: {type(error).__name__}: {error} (traceback in {out_dir / 'error.txt'})",
               file=sys.stderr)
         return None
-    key = summary.get("metric", "engagement")
-    value = summary.get(f"mean_{key}", math.nan)
+    key, value = headline(summary)
     print(f"torchparam: mean {key} {value:.3f} over {summary['runs']} runs")
     print(f"torchparam: outputs in {out_dir}")
     return None if math.isnan(value) else float(value)

@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import itertools
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from torchparam.config import ConfigError
+from torchparam.checks import hparams_of
+from torchparam.errors import ConfigError
+
+
+def grid(sweep: Mapping[str, Mapping[str, Sequence[Any]]]) -> dict[str, Sequence[Any]]:
+    """The ``sweep`` config (``{group: {key: [values]}}``) as one level of ``"group.key"`` keys.
+
+    >>> grid({"agent": {}, "explorer": {"sigma": [5, 19]}})
+    {'explorer.sigma': [5, 19]}
+    """
+    return {f"{group}.{key}": values for group, keys in sweep.items() for key, values in (keys or {}).items()}
 
 
 def combinations(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
@@ -26,9 +37,13 @@ def combinations(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
 def apply(modules: Mapping[str, nn.Module], combos: list[dict[str, Any]], runs_per_combo: int) -> dict[str, np.ndarray]:
     """Give runs ``[i * runs_per_combo, (i + 1) * runs_per_combo)`` the values of combination i.
 
+    Only the hyper-parameters a module declares (``HPARAMS``, see :mod:`torchparam.checks`) can be
+    swept, and every value goes through the same check as in a plain config; the module's
+    :meth:`check_hparams` then checks the relations between them, run by run.
+
     Args:
-        modules: ``{"agent": agent, "explorer": explorer}``; keys are ``GROUP.NAME`` where NAME is an
-            ``[R]`` buffer of that module (its per-run hyper-parameters).
+        modules: ``{"agent": agent, "explorer": explorer}``; keys are ``GROUP.NAME`` where NAME is a
+            declared per-run hyper-parameter of that module.
         combos: from :func:`combinations`.
         runs_per_combo: the config's ``runs``.
 
@@ -36,19 +51,28 @@ def apply(modules: Mapping[str, nn.Module], combos: list[dict[str, Any]], runs_p
         ``{"sweep_GROUP.NAME": [R] values}``, to store beside the trajectories.
 
     Raises:
-        ConfigError: naming a key that is not a per-run hyper-parameter.
+        ConfigError: naming a key that is not a per-run hyper-parameter, or a value its check refuses.
     """
     out: dict[str, np.ndarray] = {}
+    touched: dict[str, nn.Module] = {}
     for key in combos[0]:
         group, _, name = key.partition(".")
         module = modules.get(group)
-        buffers = dict(module.named_buffers()) if module is not None else {}
-        runs = len(combos) * runs_per_combo
-        per_run = sorted(n for n, b in buffers.items() if "." not in n and b.ndim == 1 and b.shape[0] == runs
-                         and b.is_floating_point())
-        if name not in per_run:
-            raise ConfigError(f"sweep.{key}: not a per-run hyper-parameter; those of {group!r} are {per_run}")
-        values = torch.tensor([float(c[key]) for c in combos], dtype=buffers[name].dtype)
-        buffers[name].copy_(values.repeat_interleave(runs_per_combo).to(buffers[name].device))
-        out[f"sweep_{key}"] = buffers[name].cpu().numpy().copy()
+        if module is None:
+            raise ConfigError(f"sweep.{key}: unknown group {group!r}; sweeps set {sorted(modules)} keys")
+        declared = hparams_of(module)
+        if name not in declared:
+            raise ConfigError(f"sweep.{key}: not a per-run hyper-parameter; those of {group!r} are {sorted(declared)}")
+        check = declared[name]
+        values = [check(f"sweep.{key}", c[key]) for c in combos]
+        buffer = getattr(module, name)
+        column = torch.tensor(values, dtype=buffer.dtype).repeat_interleave(runs_per_combo)
+        buffer.copy_(column.to(buffer.device))
+        out[f"sweep_{key}"] = buffer.cpu().numpy().copy()
+        touched[group] = module
+    for group, module in touched.items():
+        try:
+            module.check_hparams()  # type: ignore[operator]  # declared by every module with HPARAMS
+        except ConfigError as error:
+            raise ConfigError(f"sweep: {error}") from None
     return out

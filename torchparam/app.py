@@ -1,0 +1,225 @@
+"""The application: build an experiment from a config, run it with its sinks, keep everything it produced."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from torchparam import sweep
+from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
+from torchparam.config import build, check_run_config, to_container
+from torchparam.errors import CheckpointError, OutputError
+from torchparam.experiment import CompiledStepper, EagerStepper, Experiment, Sink, stat_name
+from torchparam.guard import FiniteGuard
+from torchparam.hparams import run_hparams
+from torchparam.recorder import Recorder
+from torchparam.sinks import METRICS, Artifacts, Checkpointer, Progress, TensorBoard
+
+ERROR = "error.txt"
+
+
+class Interrupted(Exception):
+    """The run was stopped by SIGINT or SIGTERM after saving everything; carries what is needed to resume."""
+
+    def __init__(self, out_dir: Path, step: int, steps: int, signum: int):
+        super().__init__(f"interrupted by signal {signum} at step {step} of {steps}")
+        self.out_dir, self.step, self.steps, self.signum = out_dir, step, steps, signum
+
+    @property
+    def resume_command(self) -> str:
+        return f"python -m torchparam.run resume={self.out_dir} steps={self.steps}"
+
+
+def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None) -> Experiment:
+    """Compose environment, agent and explorer from a config (``cfg.runs`` runs on ``cfg.device``).
+
+    Args:
+        cfg: the composed run config.
+        sinks: what watches the steps (default: the finite guard when ``check_finite``, else nothing).
+    """
+    check_run_config(cfg)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))  # tiny ops: one thread beats a pool that must wake up
+    # Softmax probabilities of confident runs fall below 1.2e-38 (a quarter of them for meta at
+    # R=1000) and subnormal arithmetic is slow on x86; flushing changes no action (docs/PERFORMANCE.md)
+    torch.set_flush_denormal(bool(cfg.flush_denormal))
+    device = torch.device(cfg.device)
+    generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
+    grid = sweep.grid(to_container(cfg.sweep))
+    combos = sweep.combinations(grid)
+    runs = int(cfg.runs) * len(combos)
+    env = build(cfg.env, runs=runs, device=device)
+    agent = build(cfg.agent, runs=runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
+    explorer = build(cfg.explorer, runs=runs, num_actions=env.space.num_actions,
+                     num_params=env.space.num_params).to(device)
+    if device.type != "cpu":
+        generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
+    recorder = Recorder(runs, int(cfg.steps), keep=cfg.metrics.keep, quantiles=list(cfg.metrics.quantiles),
+                        quantiles_of=list(cfg.metrics.quantiles_of), drop=list(cfg.metrics.drop))
+    stepper = CompiledStepper(int(cfg.compile), env) if cfg.compile else EagerStepper()
+    if sinks is None:
+        sinks = [FiniteGuard()] if cfg.check_finite else []
+    exp = Experiment(env, agent, explorer, int(cfg.steps), generator, recorder=recorder, stepper=stepper,
+                     sinks=sinks)
+    exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
+    return exp
+
+
+def describe(cfg: DictConfig) -> dict[str, Any]:
+    """The ``config`` entry of ``summary.json``: seed, runs, steps, device and the three groups."""
+    container = to_container(cfg)
+    return {k: container[k] for k in ("seed", "runs", "steps", "device", "env", "agent", "explorer")}
+
+
+def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """Run a configured experiment (or resume one) and write its artifacts into ``out_dir``.
+
+    Whatever happens inside the loop, everything recorded up to the last step is written
+    (``summary.json``, ``metrics.npz``, a checkpoint, TensorBoard, the figure) before the error
+    propagates; a failure also writes ``error.txt`` first. A resume that is refused (a missing or
+    untrusted checkpoint, changed keys, too few steps) writes nothing into the run it names.
+    SIGINT and SIGTERM take effect at the next step boundary: everything is saved and
+    :class:`Interrupted` is raised; a second signal stops at once, keeping the previous checkpoint.
+
+    Args:
+        cfg: the composed config.
+        out_dir: the run directory (for a resume, the resumed run's directory).
+        overrides: the command line's overrides (a resume refuses those that would change the run).
+
+    Returns:
+        The summary (also written to ``summary.json``).
+    """
+    out_dir = Path(out_dir)
+    resuming = bool(cfg.resume)
+    try:
+        state = None
+        if resuming:
+            run_dir = resume_dir(cfg.resume)
+            state = load_checkpoint(run_dir / CHECKPOINT)
+            cfg = resume_config(cfg, state, list(overrides))
+        exp = build_experiment(cfg)
+        if state is not None:
+            restore(exp, state, run_dir / METRICS)
+    except BaseException as error:
+        if not resuming:
+            write_failure(out_dir, error)
+        raise
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if resuming:
+        record_resume(out_dir, cfg, overrides)
+    config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
+    dashboard = make_dashboard(cfg, exp, out_dir, first=state is None, written=exp.t)
+    artifacts = Artifacts(out_dir, describe(cfg), int(cfg.runs), compress=bool(cfg.metrics.compress))
+    every = int(cfg.checkpoint_every) if cfg.checkpoint and cfg.checkpoint_every else int(cfg.flush_every)
+    checkpointer = Checkpointer(out_dir, artifacts, config_yaml, lambda: exp.t,
+                                every=int(cfg.checkpoint_every) if cfg.checkpoint else 0, at_end=bool(cfg.checkpoint))
+    explorer_name = cfg.explorer._target_.rsplit(".", 1)[-1]
+    exp.sinks += [Progress(bool(cfg.progress) and sys.stderr.isatty()), artifacts, checkpointer,
+                  TensorBoard(dashboard, every, artifacts, run_hparams(to_container(cfg)), figure=bool(cfg.figure),
+                              title=f"{explorer_name}, {exp.env.runs} runs")]
+    failure: BaseException | None = None
+    status = "ok"
+    with StopOnSignal() as stop:
+        try:
+            while exp.t < exp.steps and stop.received is None:
+                exp.step()
+            if stop.received is not None:
+                status = "interrupted"
+        except KeyboardInterrupt as error:  # a second signal, or Ctrl-C outside our handler: mid-step
+            failure, status = error, "interrupted"
+            checkpointer.skip_end = True
+        except BaseException as error:
+            failure, status = error, "failed"
+            write_failure(out_dir, error)
+        errors = exp.end(status)
+    if failure is not None and not isinstance(failure, KeyboardInterrupt):
+        raise failure
+    if errors:
+        write_failure(out_dir, errors[0])
+        raise errors[0]
+    if status == "interrupted":
+        raise Interrupted(out_dir, exp.t, exp.steps, stop.received or signal.SIGINT)
+    return artifacts.summary
+
+
+def make_dashboard(cfg: DictConfig, exp: Experiment, out_dir: Path, first: bool, written: int) -> Any:
+    """The TensorBoard writer of a run (the config text once, at the run's first start)."""
+    from torchparam.dashboard import Dashboard
+
+    tags = {stat_name(tag): tag for tag in exp.explorer.stats()}
+    try:
+        dashboard = Dashboard(out_dir / "tb", exp.env.space.num_actions, steps=exp.steps,
+                              points=int(cfg.dashboard.points), tags=tags)
+        if first:
+            dashboard.add_config(OmegaConf.to_yaml(cfg, resolve=True))
+    except OSError as error:
+        raise OutputError(f"could not write TensorBoard files under {out_dir / 'tb'}: {error.strerror or error}") \
+            from error
+    dashboard.written = written
+    return dashboard
+
+
+def resume_dir(resume: str) -> Path:
+    """The run directory named by ``resume=``, checked: it exists, is a folder and holds a checkpoint."""
+    path = Path(resume)
+    if not path.exists():
+        raise CheckpointError(f"resume={resume}: no such run directory")
+    if not path.is_dir():
+        raise CheckpointError(f"resume={resume}: expected a run directory (holding {CHECKPOINT}), got a file")
+    return path
+
+
+def record_resume(out_dir: Path, cfg: DictConfig, overrides: Sequence[str]) -> None:
+    """Keep the accepted resume's overrides and config beside Hydra's record of the first call."""
+    folder = out_dir / ".hydra-resume"
+    folder.mkdir(exist_ok=True)
+    OmegaConf.save(OmegaConf.create(list(overrides)), folder / "overrides.yaml")
+    OmegaConf.save(cfg, folder / "config.yaml")
+
+
+def write_failure(out_dir: Path, error: BaseException) -> None:
+    """``error.txt``: the exception's type and message on the first line, then the traceback (best effort)."""
+    lines = traceback.format_exception(type(error), error, error.__traceback__)
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / ERROR).write_text(f"{type(error).__name__}: {error}\n\n" + "".join(lines))
+    except OSError:  # a full disk: the error still reaches the caller and the console
+        pass
+
+
+class StopOnSignal:
+    """SIGINT and SIGTERM set :attr:`received`; the loop stops at the next step boundary.
+
+    A signal never interrupts a step halfway, so the state saved after it is the state between two
+    steps and a resume continues bit for bit. A second signal raises ``KeyboardInterrupt`` at once
+    (for a step that hangs); the previous checkpoint is then kept.
+    """
+
+    def __init__(self):
+        self.received: int | None = None
+        self.previous: dict[int, Any] | None = None
+
+    def _handle(self, signum, frame):
+        if self.received is not None:
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def __enter__(self):
+        try:
+            self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGTERM, signal.SIGINT)}
+        except ValueError:  # not the main thread: leave the signals alone
+            self.previous = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous:
+            for s, handler in self.previous.items():
+                signal.signal(s, handler)
+        return False

@@ -1,0 +1,182 @@
+"""The application's sinks: the run directory's artifacts, checkpoints, TensorBoard and the progress bar.
+
+Each is a :class:`~torchparam.experiment.Sink`; :func:`torchparam.app.run_experiment` chooses them
+when it builds the experiment. At the end they write in the order of the list, small and valuable
+first: ``summary.json``, ``metrics.npz``, ``checkpoint.pt``, then TensorBoard and the figure. Every
+write failure becomes one :class:`~torchparam.errors.OutputError` naming the file, and the others
+are still attempted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from torchparam import summary as summaries
+from torchparam.checkpoint import CHECKPOINT, save_checkpoint
+from torchparam.errors import OutputError
+from torchparam.experiment import Experiment, Sink
+from torchparam.recorder import save_npz
+
+METRICS = "metrics.npz"
+SUMMARY = "summary.json"
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON atomically; an OSError becomes an :class:`OutputError` naming the file."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(data, indent=2))
+        tmp.replace(path)
+    except OSError as error:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"could not write {path}: {error.strerror or error}") from error
+
+
+class Artifacts(Sink):
+    """``summary.json`` and ``metrics.npz`` of the steps done, at the end and before every checkpoint.
+
+    Args:
+        out_dir: the run directory.
+        describe: the run's ``config`` entry of ``summary.json`` (seed, runs, steps, device, groups).
+        runs: the config's ``runs`` (the summary's run count before any step).
+        compress: zlib-compress ``metrics.npz`` (``metrics.compress``).
+    """
+
+    def __init__(self, out_dir: Path, describe: dict[str, Any], runs: int, compress: bool = False):
+        self.out_dir, self.describe, self.runs, self.compress = Path(out_dir), describe, runs, compress
+        self.summary: dict[str, Any] = {}
+        self.metrics_at: int | None = None  # the steps metrics.npz holds, once written by this process
+
+    def arrays(self, exp: Experiment) -> dict[str, Any]:
+        return {**exp.recorder.arrays(exp.t, copy=False), **exp.per_run}  # read-only views: no second copy
+
+    def save_metrics(self, exp: Experiment) -> None:
+        save_npz(self.out_dir / METRICS, self.arrays(exp), compress=self.compress)
+        self.metrics_at = exp.t
+
+    def on_end(self, exp: Experiment, status: str) -> None:
+        arrays = self.arrays(exp)
+        self.summary = {"status": status, **summaries.summarize(arrays, exp.t, self.runs), "config": self.describe}
+        errors = []
+        for write in (lambda: write_json(self.out_dir / SUMMARY, self.summary), lambda: self.save_metrics(exp)):
+            try:
+                write()
+            except OutputError as error:
+                errors.append(error)
+        if errors:
+            raise errors[0]
+
+
+class Checkpointer(Sink):
+    """``checkpoint.pt`` every ``every`` steps and at the end, always after a ``metrics.npz`` of the same steps.
+
+    The checkpoint holds state, not data: a resume reads the recorded steps back from
+    ``metrics.npz`` (see :mod:`torchparam.checkpoint`).
+
+    Args:
+        out_dir: the run directory.
+        artifacts: the sink that writes ``metrics.npz``.
+        config_yaml: the composed config, so ``resume=RUN_DIR`` rebuilds the same experiment.
+        tb_written: a callable giving the first step not yet written to TensorBoard.
+        every: steps between checkpoints (0: only at the end).
+        at_end: whether to write one when the loop ends (``checkpoint=false`` turns both off).
+    """
+
+    def __init__(self, out_dir: Path, artifacts: Artifacts, config_yaml: str, tb_written: Callable[[], int],
+                 every: int = 0, at_end: bool = True):
+        self.out_dir, self.artifacts, self.config_yaml = Path(out_dir), artifacts, config_yaml
+        self.tb_written, self.every, self.at_end = tb_written, every, at_end
+        self.skip_end = False  # a hard interrupt: the state may be mid-step, keep the last good checkpoint
+
+    def save(self, exp: Experiment) -> None:
+        if self.artifacts.metrics_at != exp.t:
+            self.artifacts.save_metrics(exp)
+        path = self.out_dir / CHECKPOINT
+        try:
+            save_checkpoint(path, exp, self.config_yaml, self.tb_written())
+        except OSError as error:
+            raise OutputError(f"could not write {path}: {error.strerror or error}") from error
+
+    def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
+        if self.every and exp.t // self.every > t0 // self.every:
+            self.save(exp)
+
+    def on_end(self, exp: Experiment, status: str) -> None:
+        if self.at_end and not self.skip_end and self.artifacts.metrics_at == exp.t:
+            self.save(exp)
+
+
+class TensorBoard(Sink):
+    """Per-step means over runs to TensorBoard every ``every`` steps; at the end the tail, HParams and the figure.
+
+    Args:
+        dashboard: the writer (:class:`torchparam.dashboard.Dashboard`).
+        every: steps between writes.
+        artifacts: where the summary (for HParams) and the arrays come from.
+        hparams: the run's hyper-parameters for the HParams tab.
+        figure: whether to draw ``figures/run.png`` and log it.
+        title: the figure's title.
+    """
+
+    def __init__(self, dashboard: Any, every: int, artifacts: Artifacts, hparams: dict[str, Any],
+                 figure: bool = True, title: str = ""):
+        self.dashboard, self.every, self.artifacts = dashboard, every, artifacts
+        self.hparams, self.figure, self.title = hparams, figure, title
+
+    def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
+        if exp.t // self.every > t0 // self.every:
+            self._guarded(lambda: self.dashboard.write(exp.recorder.arrays(exp.t, copy=False), exp.t))
+
+    def on_end(self, exp: Experiment, status: str) -> None:
+        try:
+            self._guarded(lambda: self._finish(exp, status))
+        finally:
+            self.dashboard.close()
+
+    def _finish(self, exp: Experiment, status: str) -> None:
+        from torchparam import plots
+
+        arrays = self.artifacts.arrays(exp)
+        self.dashboard.write(arrays, exp.t)
+        metric, value = summaries.headline(self.artifacts.summary) if self.artifacts.summary else ("", float("nan"))
+        if status == "ok" and value == value:  # finished runs only: interrupted ones log at their resume
+            self.dashboard.add_hparams(self.hparams, {f"summary/mean_{metric}": value})
+        missing = [k for k in plots.RUN_FIGURE_NEEDS if k not in arrays]
+        if self.figure and exp.t > 0 and missing:
+            logging.getLogger("torchparam").warning("figure skipped: metrics.drop removed %s", missing)
+        elif self.figure and exp.t > 0:
+            fig = plots.run_figure(arrays, title=self.title)
+            self.dashboard.add_figure("figures/run", fig)
+            plots.save(fig, self.artifacts.out_dir / "figures" / "run.png")
+
+    def _guarded(self, write: Callable[[], None]) -> None:
+        try:
+            write()
+        except OSError as error:
+            raise OutputError(f"could not write TensorBoard or figure files under {self.artifacts.out_dir}: "
+                              f"{error.strerror or error}") from error
+
+
+class Progress(Sink):
+    """A tqdm bar (quiet when stderr is not a terminal or ``progress=false``)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled, self.bar = enabled, None
+
+    def on_start(self, exp: Experiment) -> None:
+        if self.enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=exp.steps, initial=exp.t, desc="torchparam", unit="step")
+
+    def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def on_end(self, exp: Experiment, status: str) -> None:
+        if self.bar is not None:
+            self.bar.close()

@@ -230,8 +230,8 @@ def _arrays_problem(job: Job) -> str | None:
     metric = job.metric
     if job.arrays[metric].ndim != 2 or job.steps == 0:
         return f"metrics.npz '{metric}' is not [R, T] with T > 0, got shape {list(job.arrays[metric].shape)}"
-    keep = (job.config.get("metrics") or {}).get("keep") if isinstance(job.config.get("metrics"), dict) else None
-    if keep == "mean" and not job.keep_mean:
+    metrics_config = job.config.get("metrics")
+    if isinstance(metrics_config, dict) and metrics_config.get("keep") == "mean" and not job.keep_mean:
         return (f"metrics.keep=mean, but metrics.npz has no '{metric}_segment_sum': its [1, T] '{metric}' is a mean "
                 f"over runs, so the number of runs and the sd over runs cannot be read")
     if job.keep_mean:

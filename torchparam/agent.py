@@ -8,11 +8,11 @@ from typing import ClassVar, NamedTuple
 import torch
 from torch import Tensor, nn
 
-from torchparam.checks import Choice, Number, check_buffer, hparams_of, number, register_hparams
+from torchparam.checks import Choice, Number, check_buffer, hparams_of, integer, number, register_hparams
 from torchparam.errors import ConfigError
 from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import actor_step, q_learning_error, run_index, td_error
-from torchparam.nets import NORMALIZE, STEPS, Actor, Critic, QHead, RunNormalizer
+from torchparam.nets import ACTIVATIONS, GRADS, INITS, NORMALIZE, STEPS, Actor, Critic, QHead, RunNormalizer
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 ACTOR_RULES = ("delta", "cacla")
@@ -88,6 +88,11 @@ class ParamActorCritic(nn.Module):
         for name, value in (("init_scale", init_scale), ("out_init_scale", out_init_scale)):
             number(f"agent.{name}", value, ge=0)
         Choice(STEPS)("agent.step", step)
+        Choice(INITS)("agent.init", init)
+        Choice(tuple(sorted(ACTIVATIONS)))("agent.activation", activation)
+        Choice(GRADS)("agent.grad", grad)
+        for i, h in enumerate(hidden):
+            integer(f"agent.hidden[{i}]", h, ge=1)
         Choice(ACTOR_ERRORS)("agent.actor_error", actor_error)
         Choice(NORMALIZE)("agent.normalize", normalize)
         Choice(THETA_BOUNDS)("agent.theta_bound", theta_bound)

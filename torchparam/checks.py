@@ -186,6 +186,31 @@ def physical_memory() -> int | None:
         return None
 
 
+def available_memory() -> int | None:
+    """Bytes this process could still allocate: the kernel's ``MemAvailable``, within the cgroup's limit if any.
+
+    Falls back on the physical memory where ``/proc`` does not say; None where nothing does.
+    """
+    found = []
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    found.append(int(line.split()[1]) * 1024)
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    try:  # cgroup v2: the container's limit less what it already uses
+        with open("/sys/fs/cgroup/memory.max") as f:
+            limit = f.read().strip()
+        if limit != "max":
+            with open("/sys/fs/cgroup/memory.current") as f:
+                found.append(int(limit) - int(f.read().strip()))
+    except (OSError, ValueError):
+        pass
+    return min(found) if found else physical_memory()
+
+
 def check_fits_memory(key: str, value: Any, nbytes: int, what: str, limit: int | None = None) -> None:
     """Refuse a setting whose tables (``nbytes``) cannot fit in memory, before anything is allocated.
 
@@ -195,17 +220,19 @@ def check_fits_memory(key: str, value: Any, nbytes: int, what: str, limit: int |
         key: the config key that sets the size (``"explorer.states"``).
         value: its value, for the message.
         nbytes: bytes the tables would take.
-        what: what they are, for the message (``"3 tables [R=2, S, K=6] of float32"``).
-        limit: bytes allowed; default the machine's physical memory (no check where it is unknown).
+        what: what they are, for the message (``"the memories of 2 runs x 16 states x 6 actions"``).
+        limit: bytes allowed; default :func:`available_memory` (no check where it is unknown).
 
     >>> check_fits_memory("explorer.states", 10**9, 24 * 10**9, "tables", limit=16 * 10**9)
     Traceback (most recent call last):
     ...
-    torchparam.errors.ConfigError: explorer.states=1000000000 needs 24.0 GB for tables, more than the limit (16.0 GB)
+    torchparam.errors.ConfigError: explorer.states=1000000000 needs 24.0 GB for tables, more than the limit of 16.0 GB
     """
-    name = "the limit"
     if limit is None:
-        limit, name = physical_memory(), "this machine's physical memory"
+        limit, total = available_memory(), physical_memory()
+        name = "the {} GB of memory available" + (f" (this machine has {total / 1e9:.1f} GB)" if total else "")
+    else:
+        name = "the limit of {} GB"
     if limit is not None and nbytes > limit:
-        raise ConfigError(f"{key}={value!r} needs {nbytes / 1e9:.1f} GB for {what}, more than {name} "
-                          f"({limit / 1e9:.1f} GB)")
+        raise ConfigError(f"{key}={value!r} needs {nbytes / 1e9:.1f} GB for {what}, more than "
+                          + name.format(f"{limit / 1e9:.1f}"))

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
+
+from torchparam.checks import Choice, integer, number
 
 ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu}
 #: Initial weight schemes: ``uniform`` in +-scale/sqrt(in); ``normal`` N(0, (scale/sqrt(in))^2); ``orthogonal``
@@ -16,13 +18,14 @@ NORMALIZE = ("none", "running")
 #: ``plain``: w += c dy/dw; ``normalized``: the same direction, scaled so that the output moves by c
 #: to first order (normalised LMS), whatever the size of the gradient.
 STEPS = ("plain", "normalized")
+#: ``auto``: closed-form steps for linear nets, autograd otherwise; ``autograd``: always autograd.
+GRADS = ("auto", "autograd")
 
 
 def _initial_weight(runs: int, fan_in: int, fan_out: int, scale: float, init: str,
                     generator: torch.Generator | None) -> Tensor:
     """``[R, in, out]`` initial weights of scheme ``init`` (one independent draw per run)."""
-    if init not in INITS:
-        raise ValueError(f"init must be one of {list(INITS)}, got {init!r}")
+    Choice(INITS)("init", init)
     if init == "uniform" or scale == 0:
         return (torch.rand(runs, fan_in, fan_out, generator=generator) * 2 - 1) * (scale / math.sqrt(fan_in))
     if init == "normal":
@@ -120,17 +123,17 @@ class RunNet(nn.Module):
                  out_init_scale: float = 0.0, offset: Tensor | None = None, grad: str = "auto",
                  generator: torch.Generator | None = None, init: str = "uniform", step: str = "plain"):
         super().__init__()
-        if step not in STEPS:
-            raise ValueError(f"step must be one of {list(STEPS)}, got {step!r}")
+        Choice(STEPS)("step", step)
         self.normalized = step == "normalized"
-        if init not in INITS:
-            raise ValueError(f"init must be one of {list(INITS)}, got {init!r}")
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
-        if grad not in ("auto", "autograd"):
-            raise ValueError(f"grad must be 'auto' or 'autograd', got {grad!r}")
-        if any(h < 1 for h in hidden):
-            raise ValueError(f"hidden sizes must be positive, got {list(hidden)}")
+        Choice(INITS)("init", init)
+        Choice(tuple(sorted(ACTIVATIONS)))("activation", activation)
+        Choice(GRADS)("grad", grad)
+        for i, h in enumerate(hidden):
+            integer(f"hidden[{i}]", h, ge=1)
+        for name, value in (("runs", runs), ("in_features", in_features), ("out_features", out_features)):
+            integer(name, value, ge=1)
+        number("init_scale", init_scale, ge=0)
+        number("out_init_scale", out_init_scale, ge=0)
         bias = bool(hidden) if bias is None else bias
         sizes = [in_features, *hidden, out_features]
         scales = [init_scale] * len(hidden) + [out_init_scale]
@@ -209,6 +212,8 @@ class RunNormalizer(nn.Module):
 
     def __init__(self, runs: int, features: int, *, clip: float = 5.0, eps: float = 1e-5):
         super().__init__()
+        number("clip", clip, gt=0, finite=False)  # inf: no clipping
+        number("eps", eps, gt=0)
         self.register_buffer("count", torch.zeros(runs, 1))
         self.register_buffer("mean", torch.zeros(runs, features))
         self.register_buffer("m2", torch.zeros(runs, features))

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
+from torchparam.checks import integer, number
+from torchparam.errors import ConfigError
 from torchparam.functional import draw, sample_categorical
 
 
@@ -43,15 +46,16 @@ class ParamActionSpace:
         low = torch.as_tensor(low, dtype=torch.float32)
         high = torch.as_tensor(high, dtype=torch.float32)
         if low.ndim != 2 or low.shape != high.shape:
-            raise ValueError(
+            raise ConfigError(
                 f"ParamActionSpace: low and high must both be [K, P], got {tuple(low.shape)} and {tuple(high.shape)}"
             )
         if not bool((high > low).all()):
-            raise ValueError(f"ParamActionSpace: every bound must have low < high, got low={low.tolist()} high={high.tolist()}")
+            raise ConfigError(f"ParamActionSpace: every bound must have low < high, got low={low.tolist()} "
+                              f"high={high.tolist()}")
         if grid is not None:
             grid = torch.as_tensor(grid, dtype=torch.float32).flatten()
             if grid.numel() < 2:
-                raise ValueError(f"ParamActionSpace: grid needs at least 2 points, got {grid.numel()}")
+                raise ConfigError(f"ParamActionSpace: grid needs at least 2 points, got {grid.numel()}")
             grid = grid.sort().values
         self.low, self.high, self.grid = low, high, grid
         #: ``(low, high)`` as numbers when every action shares them (clipping is then one clamp), else None
@@ -61,8 +65,11 @@ class ParamActionSpace:
     @classmethod
     def uniform(cls, num_actions: int, num_params: int, low: float, high: float, grid_points: int | None = None):
         """K actions with identical bounds; ``grid_points`` evenly spaced values when given."""
-        if num_actions < 1 or num_params < 1:
-            raise ValueError(f"ParamActionSpace: need num_actions >= 1 and num_params >= 1, got {num_actions}, {num_params}")
+        num_actions = integer("ParamActionSpace: num_actions", num_actions, ge=1)
+        num_params = integer("ParamActionSpace: num_params", num_params, ge=1)
+        if grid_points is not None:
+            grid_points = integer("ParamActionSpace: grid_points", grid_points, ge=0)
+        low, high = number("ParamActionSpace: low", low), number("ParamActionSpace: high", high)
         lo = torch.full((num_actions, num_params), float(low))
         hi = torch.full((num_actions, num_params), float(high))
         grid = torch.linspace(float(low), float(high), grid_points) if grid_points else None
@@ -76,7 +83,7 @@ class ParamActionSpace:
     def num_params(self) -> int:
         return self.low.shape[1]
 
-    def to(self, device: torch.device | str) -> "ParamActionSpace":
+    def to(self, device: torch.device | str) -> ParamActionSpace:
         grid = None if self.grid is None else self.grid.to(device)
         return ParamActionSpace(self.low.to(device), self.high.to(device), grid)
 

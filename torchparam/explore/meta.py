@@ -186,6 +186,7 @@ class MetaExplorer(ExplorationModule):
     def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
             generator: torch.Generator | None) -> Decision:
         """Renew the held perturbations that are due (only when ``noise > 0``), then sample."""
+        self.check_q(q)  # before a perturbation is drawn
         if self.noisy:
             due = self.noise_age >= self.noise_hold
             normal = draw("normal", self.m.shape, generator, device=self.m.device, dtype=self.m.dtype)

@@ -129,9 +129,12 @@ class MetaStateExplorer(ExplorationModule):
 
     @staticmethod
     def table_bytes(runs: int, states: int, num_actions: int) -> int:
-        """Bytes of the per-state tables: 4 float32 ``[R, S]`` (averages, m, visits), 3 float32 ``[R, S, K]``,
-        the int64 keys and bool flags of ``state_id="table"``."""
-        return runs * states * (4 * 4 + 8 + 1 + 3 * 4 * num_actions)
+        """Bytes of the per-state tables and of the ``[R, S]`` temporaries of a table lookup.
+
+        Per run and state: 4 float32 (averages, m, visits), the int64 key and bool flag of
+        ``state_id="table"``, 12 bytes of lookup temporaries, and 3 float32 per action.
+        """
+        return runs * states * (4 * 4 + 8 + 1 + 12 + 3 * 4 * num_actions)
 
     def check_hparams(self) -> None:
         """Every hyper-parameter in range, run by run, and ``sigma_zero`` in ``(0, sigma_max]``."""
@@ -198,6 +201,7 @@ class MetaStateExplorer(ExplorationModule):
     def act(self, obs: Tensor, q: Tensor, theta: Tensor, space: ParamActionSpace,
             generator: torch.Generator | None) -> Decision:
         """Enter a new observation cell in the table (``state_id="table"``/``"auto"``), then sample."""
+        self.check_q(q)  # before the table changes
         self.state.copy_(self.state_of(obs, learn=True))
         return super().act(obs, q, theta, space, generator)
 

@@ -50,16 +50,19 @@ def test_the_core_builds_and_steps_an_agent_without_the_app():
 
 
 def test_gymnasium_make_works_after_import_torchparam_in_either_order():
+    # the last two import an env's own module first: it is still being imported when Gymnasium loads
     for first, then in (("torchparam", "gymnasium"), ("gymnasium", "torchparam"),
-                        ("torchparam", "gymnasium.envs.registration")):
+                        ("torchparam", "gymnasium.envs.registration"), ("torchparam.envs.platform", "gymnasium"),
+                        ("torchparam.envs.goal", "gymnasium")):
         res = run_python(f"""
-            import {first}
+            import importlib, importlib.util
+            if importlib.util.find_spec("{first}") is not None:  # goal.py may not be written yet
+                importlib.import_module("{first}")
             import {then}
             import gymnasium
             env = gymnasium.make("torchparam/Platform-v0")
             obs, info = env.reset(seed=0)
             assert obs.shape == (9,), obs.shape
-            import importlib.util
             if importlib.util.find_spec("torchparam.envs.goal") is not None:
                 goal = gymnasium.make("torchparam/Goal-v0")
                 goal.reset(seed=0)

@@ -17,12 +17,13 @@ from torchparam.envs.schedule import Schedule
 #: Names served from modules that import Gymnasium, loaded on first use (``torchparam.envs.GymAdapter``).
 _LAZY = {"GymAdapter": "torchparam.envs.gym_adapter", "ScaledParams": "torchparam.envs.gym_adapter"}
 
-#: Gymnasium environments of torchparam: module -> its registering function. A module that is not
-#: there (another part of the project still being written) is left out.
-GYMNASIUM_ENVS = {"torchparam.envs.platform": "register_platform", "torchparam.envs.goal": "register_goal"}
+#: Gymnasium environments of torchparam: id -> entry point. Each truncates its own episodes, so no
+#: ``TimeLimit`` is added. An entry whose module is not there (a part still being written) is left out.
+GYMNASIUM_ENVS = {"torchparam/Platform-v0": "torchparam.envs.platform:PlatformEnv",
+                  "torchparam/Goal-v0": "torchparam.envs.goal:GoalEnv"}
 
 __all__ = ["EngagementTask", "GymAdapter", "MultiContextEngagement", "ScaledParams", "Schedule", "ScheduledTask",
-           "StepResult", "TensorEnv", "check_env", "register_gymnasium_envs"]
+           "StepResult", "TensorEnv", "check_env", "register_gymnasium_env", "register_gymnasium_envs"]
 
 
 def __getattr__(name: str) -> Any:
@@ -31,10 +32,22 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def register_gymnasium_env(env_id: str) -> None:
+    """Register one of :data:`GYMNASIUM_ENVS` with Gymnasium (safe to call more than once).
+
+    Registration needs only the entry point's name, so the env's module is imported by
+    ``gymnasium.make``, not here (that module may itself be the one being imported right now).
+    """
+    import gymnasium
+
+    if env_id not in gymnasium.registry:
+        gymnasium.register(id=env_id, entry_point=GYMNASIUM_ENVS[env_id], max_episode_steps=None)
+
+
 def _register_now() -> None:
-    for module, function in GYMNASIUM_ENVS.items():
-        if importlib.util.find_spec(module) is not None:
-            getattr(importlib.import_module(module), function)()
+    for env_id, entry_point in GYMNASIUM_ENVS.items():
+        if importlib.util.find_spec(entry_point.split(":")[0]) is not None:
+            register_gymnasium_env(env_id)
 
 
 class _AfterGymnasium(importlib.abc.MetaPathFinder):

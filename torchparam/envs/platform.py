@@ -327,11 +327,12 @@ class PlatformEnv(gymnasium.Env):
 def register_platform() -> None:
     """Register ``"torchparam/Platform-v0"`` with Gymnasium (safe to call more than once).
 
-    The environment truncates itself after 200 macro steps, so no ``TimeLimit`` is added.
+    The environment truncates itself after 200 macro steps, so no ``TimeLimit`` is added. ``import torchparam``
+    already does this (see :func:`torchparam.envs.register_gymnasium_envs`).
     """
-    if ENV_ID in gymnasium.registry:
-        return
-    gymnasium.register(id=ENV_ID, entry_point="torchparam.envs.platform:PlatformEnv", max_episode_steps=None)
+    from torchparam.envs import register_gymnasium_env
+
+    register_gymnasium_env(ENV_ID)
 
 
 # ============================================================================================

@@ -1,4 +1,4 @@
-"""Issue 3's "checked by": meta re-opens exploration after every switch; Kalman widths move; records are exact."""
+"""Adaptation end to end: meta re-opens exploration after every switch; Kalman widths move; records are exact."""
 
 import math
 import os

@@ -70,8 +70,10 @@ def test_resume_needs_more_steps_than_done(tmp_path):
 
 
 def test_resume_from_a_directory_without_checkpoint_names_the_file(tmp_path):
+    res = run_cli(f"resume={tmp_path}", "steps=50")
+    assert res.returncode == 2 and f"no checkpoint at {tmp_path / 'checkpoint.pt'}" in res.stderr
     res = run_cli(f"resume={tmp_path / 'nothing'}", "steps=50")
-    assert res.returncode != 0 and "no checkpoint at" in res.stderr
+    assert res.returncode == 2 and "no such run directory" in res.stderr and not (tmp_path / "nothing").exists()
 
 
 class _Exp:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping, Sequence
 from operator import attrgetter
@@ -490,51 +489,6 @@ def _first_non_finite(chunks: dict[str, Tensor], t0: int) -> NonFinite | None:
     name, chunk = list(chunks.items())[which]
     run = int((~torch.isfinite(chunk[step]).reshape(chunk.shape[1], -1).all(1)).nonzero()[0])
     return NonFinite(name, run, t0 + step)
-
-
-class RunMeans(NamedTuple):
-    """Per-run means of one quantity, read from the arrays of either keep mode (see :func:`per_run_means`)."""
-
-    per_run: np.ndarray  # [R] mean over all steps
-    per_phase: list[np.ndarray]  # [R] mean over each phase
-    phase_mean: list[float]  # mean over all runs and steps of each phase
-    finite: int  # number of finite entries (for example episodes that ended)
-
-
-def per_run_means(arrays: dict[str, np.ndarray], key: str, bounds: Sequence[int], nan: bool = False) -> RunMeans:
-    """Per-run means of ``key`` over all steps and over each ``[bounds[i], bounds[i + 1])``, in either keep mode.
-
-    Args:
-        arrays: the contents of ``metrics.npz``.
-        key: a per-run float scalar quantity.
-        bounds: phase boundaries ``[0, ..., steps_done]``.
-        nan: ignore NaN entries (episode returns); otherwise a plain mean (``keep="mean"`` always
-            ignores them: it keeps sums of finite values).
-    """
-    mean = np.nanmean if nan else np.mean
-    if f"{key}_segment_sum" not in arrays:  # every run kept
-        values = arrays[key]
-        phases = [values[:, a:b] for a, b in zip(bounds[:-1], bounds[1:])]
-        return RunMeans(mean(values, axis=1), [mean(p, axis=1) for p in phases], [float(mean(p)) for p in phases],
-                        int(np.isfinite(values).sum()))
-    starts = arrays["segment_start"]
-    sums = arrays[f"{key}_segment_sum"].reshape(len(starts), -1)
-    counts = arrays[f"{key}_segment_count"].reshape(len(starts), -1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        per_phase, overall = [], []
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            inside = (starts >= a) & (starts < b)
-            s, c = sums[inside].sum(0), counts[inside].sum(0)
-            per_phase.append(s / c)
-            overall.append(float(s.sum() / c.sum()) if c.sum() else math.nan)
-        return RunMeans(sums.sum(0) / counts.sum(0), per_phase, overall, int(counts.sum()))
-
-
-def run_count(arrays: dict[str, np.ndarray], key: str) -> int:
-    """R, read from the arrays of either keep mode."""
-    if f"{key}_segment_sum" in arrays:
-        return len(arrays[f"{key}_segment_sum"]) // max(len(arrays["segment_start"]), 1)
-    return int(arrays[key].shape[0])
 
 
 def save_npz(path: Path, arrays: Mapping[str, np.ndarray], compress: bool = False) -> None:

@@ -134,7 +134,7 @@ class Model:
             "jobs": [job.name for job in self.jobs], "seeds": [job.config.get("seed") for job in self.jobs],
             "mean": mean, "sd_over_runs": sd, "phases": [],
         }
-        if self.optimal_action is not None:
+        if self.optimal_action is not None and self.optimal_param is not None:
             out["phases"] = phase_rows(self.means, self.bounds, self.optimal_action, self.optimal_param)
         return out
 
@@ -597,16 +597,20 @@ def _figure(models: Sequence[Model], plot_max: int, path: Path) -> dict[str, Any
     best_first = sorted(drawable, key=lambda m: _rank(m.mean))[:plot_max] if len(drawable) > plot_max else drawable
     shown = {m.label for m in best_first}
     drawn = [m for m in drawable if m.label in shown]
+    curves = {m.label: m.curve for m in drawn if m.curve is not None}
     head = drawn[0]
-    switches = [] if head.optimal_action is None else plots.switch_steps(head.optimal_action, head.optimal_param)
+    switches = [] if head.optimal_action is None or head.optimal_param is None else \
+        plots.switch_steps(head.optimal_action, head.optimal_param)
     with warnings.catch_warnings():  # steps before a model's first episode ended
         warnings.simplefilter("ignore", RuntimeWarning)
-        fig = plots.comparison_figure({m.label: m.curve for m in drawn}, switches, ylabel=head.metric)
+        fig = plots.comparison_figure(curves, switches, ylabel=head.metric)
     ax = fig.axes[0]
-    for line in ax.get_lines():  # a [1, T] mean over keep=mean runs is not one run: say how many it averages
-        model = next((m for m in drawn if line.get_label() == f"{m.label} (n={len(m.curve)})"), None)
-        if model is not None and len(model.curve) != model.runs:
-            line.set_label(f"{model.label} (n={model.runs}, mean only)")
+    # a [1, T] mean over keep=mean runs is not one run: say how many it averages
+    relabel = {f"{m.label} (n={len(curves[m.label])})": f"{m.label} (n={m.runs}, mean only)"
+               for m in drawn if len(curves[m.label]) != m.runs}
+    for line in ax.get_lines():
+        if line.get_label() in relabel:
+            line.set_label(relabel[line.get_label()])
     more = "" if len(drawn) == len(models) else f"; the {len(drawn)} best of {len(models)} models drawn"
     ax.set_title(f"{sum(m.runs for m in models)} runs in {sum(len(m.jobs) for m in models)} jobs{more}")
     if len(drawn) > 3:  # many models: the legend beside the plot, not over the curves

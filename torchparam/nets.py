@@ -47,6 +47,10 @@ class RunLinear(nn.Module):
         init_scale: weights start uniform in ``+-init_scale / sqrt(in_features)``; 0 gives zeros.
         generator: source of the initial weights.
         init: the scheme of the initial weights (see :data:`INITS`).
+
+    >>> layer = RunLinear(runs=3, in_features=2, out_features=4, init_scale=1.0)
+    >>> layer(torch.ones(3, 2)).shape, layer.weight.shape
+    (torch.Size([3, 4]), torch.Size([3, 2, 4]))
     """
 
     def __init__(self, runs: int, in_features: int, out_features: int, *, bias: bool = True,
@@ -233,11 +237,21 @@ class RunNormalizer(nn.Module):
 
 
 class QHead(RunNet):
-    """Values of the K discrete actions, ``[R, K]``."""
+    """Values of the K discrete actions, ``[R, K]``.
+
+    >>> QHead(runs=2, in_features=1, out_features=6)(torch.ones(2, 1)).shape
+    torch.Size([2, 6])
+    """
 
 
 class Critic(RunNet):
-    """State value ``V(s)``, ``[R]``."""
+    """State value ``V(s)``, ``[R]``.
+
+    >>> critic = Critic(runs=2, in_features=1)
+    >>> critic.ascend(torch.ones(2, 1), torch.tensor([0.5, -1.0]))   # w += c dV/dw
+    >>> critic(torch.ones(2, 1)).tolist()
+    [0.5, -1.0]
+    """
 
     def __init__(self, runs: int, in_features: int, **kwargs):
         super().__init__(runs, in_features, 1, **kwargs)
@@ -256,6 +270,10 @@ class Actor(RunNet):
     ``theta = c + h tanh((y - c) / h)`` with c the middle and h the half-width, so theta stays
     within the action's bounds and equals the raw output y near the middle (``theta_bound="tanh"``
     of the agent); the steps then follow the chain rule through the squash.
+
+    >>> actor = Actor(runs=2, in_features=1, num_actions=3, num_params=1, offset=torch.full((2, 3), 5.0))
+    >>> actor(torch.ones(2, 1))[0, :, 0].tolist()
+    [5.0, 5.0, 5.0]
     """
 
     def __init__(self, runs: int, in_features: int, num_actions: int, num_params: int,

@@ -19,6 +19,9 @@ class ParamAction(NamedTuple):
     Attributes:
         action: discrete action index, ``[R]`` long, 0-based (the paper's a1 is 0).
         param: the executed parameters of that action, ``[R, P]``.
+
+    >>> ParamAction(torch.tensor([0, 5]), torch.tensor([[10.0], [-3.0]])).action.tolist()   # a1 and a6
+    [0, 5]
     """
 
     action: Tensor

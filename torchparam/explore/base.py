@@ -23,6 +23,10 @@ class Exploration(NamedTuple):
         logits: ``[R, K]`` softmax logits over the discrete actions.
         sigma: ``[R, K, P]`` Gaussian widths of every action's parameters.
         beta: ``[R]`` the inverse temperature in force (for logs).
+
+    >>> exp = Exploration(torch.zeros(2, 3), torch.ones(2, 3, 1), torch.ones(2))
+    >>> exp.logits.softmax(-1)[0]
+    tensor([0.3333, 0.3333, 0.3333])
     """
 
     logits: Tensor
@@ -31,7 +35,15 @@ class Exploration(NamedTuple):
 
 
 class Decision(NamedTuple):
-    """A sampled action together with the distribution it came from."""
+    """A sampled action together with the distribution it came from (what :meth:`ExplorationModule.act` returns).
+
+    >>> from torchparam.explore import FixedExplorer
+    >>> from torchparam.spaces import ParamActionSpace
+    >>> d = FixedExplorer(2, 3, 1, beta=0.0, sigma=5.0).act(torch.ones(2, 1), torch.zeros(2, 3), torch.zeros(2, 3, 1),
+    ...                                                     ParamActionSpace.uniform(3, 1, -10, 10), None)
+    >>> d.action.param.shape, d.sigma.tolist()
+    (torch.Size([2, 1]), [[5.0], [5.0]])
+    """
 
     action: ParamAction
     probs: Tensor  # [R, K] probabilities of the discrete choice
@@ -41,7 +53,15 @@ class Decision(NamedTuple):
 
 
 class Transition(NamedTuple):
-    """What an explorer may learn from: one lockstep step of R runs."""
+    """What an explorer may learn from: one lockstep step of R runs (the argument of ``observe``).
+
+    >>> from torchparam.spaces import ParamAction
+    >>> no = torch.zeros(2, dtype=torch.bool)
+    >>> t = Transition(torch.ones(2, 1), ParamAction(torch.tensor([0, 1]), torch.zeros(2, 1)), torch.ones(2),
+    ...                torch.ones(2, 1), no, no)
+    >>> t.reward.shape
+    torch.Size([2])
+    """
 
     obs: Tensor
     action: ParamAction

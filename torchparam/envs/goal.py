@@ -229,7 +229,10 @@ class GoalEnv(gymnasium.Env):
         if self.scale:
             low, high = self._scaled(low, dim), self._scaled(high, dim)
         self.observation_space = spaces.Box(low, high, (dim,), np.float64)
-        self._player = self._keeper = self._ball = None
+        # placeholders until the first reset (step refuses to run before it)
+        self._player, self._keeper = _Body(0.0, 0.0, 0.0, ball=False), _Body(0.0, 0.0, 0.0, ball=False)
+        self._ball = _Body(0.0, 0.0, 0.0, ball=True)
+        self._started = False
         self._time = 0
 
     # ---- Gymnasium API -----------------------------------------------------------------------
@@ -253,6 +256,7 @@ class GoalEnv(gymnasium.Env):
         keeper = _Body(kx, ky, 0.0, ball=False)
         keeper.orientation = keeper.angle_to(ball.x, ball.y)
         self._player, self._keeper, self._ball = player, keeper, ball
+        self._started = True
         self._time = 0
         return self._obs(), {"substeps": 0, "macro_steps": 0, "outcome": None, "time_limit": False}
 
@@ -270,7 +274,7 @@ class GoalEnv(gymnasium.Env):
             ValueError: the action is malformed (index outside {0, 1, 2}, wrong parameter size, NaN).
             RuntimeError: ``step`` before ``reset``.
         """
-        if self._ball is None:
+        if not self._started:
             raise RuntimeError("GoalEnv.step: call reset() first")
         kind, param = self._parse_action(action)
         self._time += 1
@@ -299,7 +303,7 @@ class GoalEnv(gymnasium.Env):
 
     def render(self):
         """Draw the current state as a ``[600, 449, 3]`` uint8 image (``render_mode="rgb_array"``), 20 px a metre."""
-        if self.render_mode != "rgb_array" or self._ball is None:
+        if self.render_mode != "rgb_array" or not self._started:
             return None
         px = 20
         width, height = int((PITCH_LENGTH / 2 + GOAL_DEPTH) * px) + 1, int(PITCH_WIDTH * px)

@@ -86,7 +86,7 @@ def test_epsilon_batched_runs_equal_a_loop_of_single_runs():
     for key in ("eps_start", "eps_end", "anneal_steps"):
         getattr(batched, key).copy_(torch.cat([getattr(s, key) for s in singles]))
     q = torch.randn(2, 4, generator=torch.Generator().manual_seed(1))
-    for t in range(12):
+    for _ in range(12):
         b = act(batched, q)
         for i, s in enumerate(singles):
             one = act(s, q[i:i + 1])

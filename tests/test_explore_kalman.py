@@ -60,7 +60,7 @@ def test_kalman_widths_follow_the_increasing_sigmoid():
     ex.sigma_zero.fill_(0.01)  # G(0) below the floor: floored at 0.1
     assert ex(torch.ones(1, 1), torch.zeros(1, 4)).sigma[0, 0, 0].item() == pytest.approx(0.1)
     stats = ex.stats()
-    assert stats["ktd/cov_diag"].shape == (1, 4) and stats["ktd/q"].shape == (1, 4) and stats["ktd/sigma"].shape == (1, 4)
+    assert stats["ktd/cov_diag"].shape == stats["ktd/q"].shape == stats["ktd/sigma"].shape == (1, 4)
 
 
 def test_kalman_observe_predicts_once_and_corrects_like_the_filter():
@@ -68,7 +68,7 @@ def test_kalman_observe_predicts_once_and_corrects_like_the_filter():
     ex = KalmanExplorer(3, 3, 1, gamma=0.8, beta=1.0, eta=0.01)
     ref = KalmanTD(3, 3, gamma=0.8, eta=0.01)
     obs, theta = torch.ones(3, 1), torch.zeros(3, 3, 1)
-    for t in range(30):
+    for _ in range(30):
         decision = ex.act(obs, torch.zeros(3, 3), theta, SPACE, gen)
         ex.act(obs, torch.zeros(3, 3), theta, SPACE, gen)  # a second decision before observe: no second predict
         reward = torch.rand(3, generator=gen)
@@ -76,7 +76,7 @@ def test_kalman_observe_predicts_once_and_corrects_like_the_filter():
         ref.predict()
         ref.update(decision.action.action, reward, next_index=torch.arange(3).expand(3, 3))
         assert torch.equal(ex.filter.mean, ref.mean) and torch.equal(ex.filter.cov, ref.cov)
-    for t in range(3):  # without act, observe predicts first
+    for _ in range(3):  # without act, observe predicts first
         ex.observe(transition([0, 1, 2], torch.ones(3)))
         ref.predict()
         ref.update(torch.tensor([0, 1, 2]), torch.ones(3), next_index=torch.arange(3).expand(3, 3))
@@ -123,7 +123,7 @@ def test_kalman_batched_runs_equal_a_loop_of_single_runs():
     for key in ("beta", "phi", "nu", "sigma_max", "sigma_zero"):
         getattr(batched, key).copy_(torch.cat([getattr(s, key) for s in singles]))
     gen = torch.Generator().manual_seed(2)
-    for t in range(25):
+    for _ in range(25):
         actions, rewards = torch.randint(3, (3,), generator=gen), torch.rand(3, generator=gen) * 3
         batched.observe(transition(actions, rewards))
         for i, s in enumerate(singles):

@@ -166,7 +166,7 @@ def test_meta_noise_is_held_and_learned_schweighofer_doya():
     gen = torch.Generator().manual_seed(1)
     obs, q, theta = torch.ones(3, 1), torch.zeros(3, 6), torch.zeros(3, 6, 1)
     seen = []
-    for t in range(12):
+    for _ in range(12):
         ex.act(obs, q, theta, space, gen)
         seen.append(ex.perturbation.clone())
         m_before, n = ex.m.clone(), ex.perturbation.clone()

@@ -73,3 +73,47 @@ def test_fast_exponential_draws_the_numbers_of_exponential_and_leaves_the_same_s
     assert torch.equal(g1.get_state(), g2.get_state())
     small = exponential((2, 3), g1, dtype=torch.float64)  # float64 and small draws: exponential_ itself
     assert torch.equal(small, torch.empty(2, 3, dtype=torch.float64).exponential_(generator=g2))
+
+
+def test_meta_update_follows_the_paper_and_each_reading():
+    r, zero = torch.tensor([1.0, 1.0]), torch.zeros(2)
+    tau1, tau2, mu = torch.tensor([2.0, 2.0]), torch.tensor([4.0, 4.0]), torch.tensor([1.0, 1.0])
+    m0 = torch.tensor([1.0, 1.0])
+    r_short, r_long, m = F.meta_update(r, zero, zero, m0, tau1, tau2, mu)
+    assert r_short.tolist() == [0.5, 0.5] and r_long.tolist() == [0.125, 0.125] and m.tolist() == [1.375, 1.375]
+    # per run: run 0 filters r and reads directly, run 1 filters r_short and integrates with a gain of 2
+    _, r_long, m = F.meta_update(r, zero, zero, m0, tau1, tau2, mu, filter_r=torch.tensor([True, False]),
+                                 integrated=torch.tensor([False, True]), gain=torch.tensor([2.0, 2.0]))
+    assert r_long.tolist() == [0.25, 0.125] and m.tolist() == [0.25, 1.0 + 2 * 0.375]
+    # a bool for every run gives the same numbers as a tensor of that bool, bit for bit
+    g = torch.Generator().manual_seed(0)
+    args = [torch.randn(5, generator=g) for _ in range(4)] + [torch.rand(5, generator=g) + 1 for _ in range(3)]
+    for flag in (True, False):
+        fast = F.meta_update(*args, filter_r=flag, integrated=flag)
+        full = F.meta_update(*args, filter_r=torch.full((5,), flag), integrated=torch.full((5,), flag))
+        assert all(torch.equal(a, b) for a, b in zip(fast, full))
+    assert all(not x.requires_grad for x in fast)
+
+
+def test_meta_maths_check_their_shapes():
+    one, two = torch.ones(1), torch.ones(2)
+    with pytest.raises(ValueError, match=r"^tau2 must have shape \[2\], got \[1\]$"):
+        F.meta_update(two, two, two, two, two, one, two)
+    with pytest.raises(ValueError, match=r"^integrated must have shape \[2\], got \[1\]$"):
+        F.meta_update(two, two, two, two, two, two, two, integrated=torch.tensor([True]))
+    with pytest.raises(ValueError, match=r"^b0 must have shape \[2\], got \[1\]$"):
+        F.affine_beta(two, two, one)
+    with pytest.raises(ValueError, match=r"^sigma_zero must have shape \[2\], got \[1\]$"):
+        F.sigmoid_width(torch.zeros(2, 3), two, one)
+
+
+def test_affine_beta_and_sigmoid_width_are_f_and_g():
+    m = torch.tensor([-10.0, 0.0, 1.0])
+    assert F.affine_beta(m, torch.ones(3), torch.full((3,), 5.0)).tolist() == [0.0, 5.0, 6.0]  # floored at 0
+    sigma_max, sigma_zero = torch.full((3,), 20.0), torch.ones(3)
+    width = F.sigmoid_width(m, sigma_max, sigma_zero)
+    assert width.tolist() == pytest.approx((20.0 / (1 + 19.0 * torch.exp(m))).tolist())
+    assert width[1].item() == pytest.approx(1.0)  # G(0) = sigma_zero
+    assert F.sigmoid_width(torch.full((3,), -1e4), sigma_max, sigma_zero).tolist() == [20.0] * 3  # no overflow
+    per_action = F.sigmoid_width(m[:, None].expand(3, 2), sigma_max, sigma_zero)
+    assert torch.equal(per_action, width[:, None].expand(3, 2))

@@ -32,7 +32,8 @@ class OneStepEpisodes(TensorEnv):
         flag = torch.full((self.runs,), True)
         no = torch.zeros(self.runs, dtype=torch.bool)
         terminated, truncated = (flag, no) if self.ending == "terminated" else (no, flag)
-        return StepResult(self.reset(), torch.ones(self.runs), terminated, truncated, S1.expand(self.runs, -1).clone(), {})
+        final = S1.expand(self.runs, -1).clone()
+        return StepResult(self.reset(), torch.ones(self.runs), terminated, truncated, final, {})
 
 
 def tabular_agent(runs=1):

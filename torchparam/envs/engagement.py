@@ -136,15 +136,26 @@ class EngagementTask(TensorEnv):
     Parameters outside ``[low, high]`` (or off the grid) are clipped (snapped) and counted in
     ``info["clipped"]`` (TensorBoard: ``env/clipped_fraction``).
 
+    The task is a :class:`~torchparam.envs.base.ScheduledTask`: :meth:`step` is :meth:`respond` to
+    ``optimal(t)`` followed by ``advance(1)``, so a compiled loop can run k responses in one call and
+    then move the clock with ``advance(k)``. The dynamics themselves are :func:`engagement_step`.
+
     Args:
         runs: R.
         reward: ``"paper"`` or ``"code"``.
         params: ``"continuous"`` parameters or the ``"grid"`` of ``grid_points`` values.
+        grid_points: an integer in ``[2, MAX_GRID_POINTS]`` (each step costs time linear in it).
         features: ``"bias"`` or ``"tcds"`` (see :data:`FEATURES`).
         switch_period: steps between switches of an alternating schedule.
-        alternate: tuples ``(action, param)`` cycled every ``switch_period`` steps.
-        schedule: explicit ``(start, action, param)`` entries; overrides ``alternate`` when given.
-        Other arguments are the task's constants, named as in the paper.
+        alternate: tuples ``(action, param)`` cycled every ``switch_period`` steps (checked even when
+            ``schedule`` is given).
+        schedule: ``None`` (follow ``alternate``) or a non-empty list of ``(start, action, param)``
+            entries, starts integers from 0 on, strictly increasing; an empty list is refused.
+        Other arguments are the task's constants, named as in the paper (see :func:`check_dynamics`).
+
+    Raises:
+        ConfigError: an argument that cannot work; the message names the key (``env.schedule[2].param``),
+            what was expected and what came.
 
     >>> env = EngagementTask(runs=3)
     >>> env.reset().shape

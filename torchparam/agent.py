@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -77,6 +77,10 @@ class ParamActorCritic(nn.Module):
     #: Per-run hyper-parameters: ``[R]`` buffer name -> check (see :mod:`torchparam.checks`); a sweep may set these.
     HPARAMS: ClassVar[dict[str, Number]] = {"gamma": Number(ge=0, le=1), "alpha_q": Number(ge=0),
                                             "alpha_critic": Number(ge=0), "alpha_actor": Number(ge=0)}
+    gamma: Tensor
+    alpha_q: Tensor
+    alpha_critic: Tensor
+    alpha_actor: Tensor
 
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, gamma: float = 0.7,
                  alpha_q: float = 0.6, alpha_critic: float = 0.6, alpha_actor: float = 0.6,
@@ -104,8 +108,8 @@ class ParamActorCritic(nn.Module):
         # hyper-parameters are [R] buffers, so one process can run a different setting in every run
         register_hparams(self, runs, "agent", gamma=gamma, alpha_q=alpha_q, alpha_critic=alpha_critic,
                          alpha_actor=alpha_actor)
-        net = dict(hidden=tuple(hidden), activation=activation, init_scale=init_scale, grad=grad, generator=generator,
-                   init=init, out_init_scale=out_init_scale, step=step)
+        net: dict[str, Any] = dict(hidden=tuple(hidden), activation=activation, init_scale=init_scale, grad=grad,
+                                   generator=generator, init=init, out_init_scale=out_init_scale, step=step)
         self.qhead = QHead(runs, obs_dim, k, **net)
         self.critic = Critic(runs, obs_dim, **net)
         bounds = (space.low.cpu(), space.high.cpu()) if theta_bound == "tanh" else None

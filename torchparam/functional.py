@@ -124,6 +124,8 @@ def draw(kind: str, shape: Sequence[int], generator: torch.Generator | Drawn | N
     if kind == "uniform":
         return torch.rand(tuple(shape), generator=generator, dtype=dtype, device=device)
     if kind == "integers":
+        if high is None:
+            raise ValueError("draw: kind='integers' needs high, got None")
         return torch.randint(high, tuple(shape), generator=generator, device=device)
     raise ValueError(f"draw: kind must be one of {list(DRAWS)}, got {kind!r}")
 
@@ -161,7 +163,8 @@ class Drawn:
     """
 
     def __init__(self, tensors: Sequence[Tensor] | None):
-        self.tensors, self.asked = tensors, []
+        self.tensors = tensors
+        self.asked: list[Draw] = []
 
     def take(self, want: Draw) -> Tensor:
         i = len(self.asked)

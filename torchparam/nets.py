@@ -122,6 +122,8 @@ class RunNet(nn.Module):
     torch.Size([4, 6])
     """
 
+    offset: Tensor
+
     def __init__(self, runs: int, in_features: int, out_features: int, *, hidden: Sequence[int] = (),
                  activation: str = "tanh", bias: bool | None = None, init_scale: float = 1.0,
                  out_init_scale: float = 0.0, offset: Tensor | None = None, grad: str = "auto",
@@ -214,6 +216,10 @@ class RunNormalizer(nn.Module):
     [1.0, 1.0]
     """
 
+    count: Tensor
+    mean: Tensor
+    m2: Tensor
+
     def __init__(self, runs: int, features: int, *, clip: float = 5.0, eps: float = 1e-5):
         super().__init__()
         number("clip", clip, gt=0, finite=False)  # inf: no clipping
@@ -275,6 +281,9 @@ class Actor(RunNet):
     >>> actor(torch.ones(2, 1))[0, :, 0].tolist()
     [5.0, 5.0, 5.0]
     """
+
+    theta_mid: Tensor | None
+    theta_half: Tensor | None
 
     def __init__(self, runs: int, in_features: int, num_actions: int, num_params: int,
                  bounds: tuple[Tensor, Tensor] | None = None, **kwargs):

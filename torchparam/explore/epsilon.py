@@ -58,6 +58,13 @@ class EpsilonExplorer(ExplorationModule):
 
     HPARAMS = {"eps_start": Number(ge=0, le=1), "eps_end": Number(ge=0, le=1), "beta": Number(ge=0),
                "sigma": Number(ge=0), "anneal_steps": Number(integer=True, ge=0)}
+    eps_start: Tensor
+    eps_end: Tensor
+    beta: Tensor
+    sigma: Tensor
+    anneal_steps: Tensor
+    steps: Tensor
+    epsilon: Tensor
 
     def __init__(self, runs: int, num_actions: int, num_params: int, *, eps_start: float = 1.0,
                  eps_end: float = 0.1, anneal_steps: int = 1000, mode: str = "greedy", beta: float = 4.0,

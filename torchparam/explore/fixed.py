@@ -32,6 +32,8 @@ class FixedExplorer(ExplorationModule):
     """
 
     HPARAMS = {"beta": Number(ge=0), "sigma": Number(gt=0)}
+    beta: Tensor
+    sigma: Tensor
 
     def __init__(self, runs: int, num_actions: int, num_params: int, *, beta: float = 4.0, sigma: float = 19.0,
                  clamp: float | None = LOGIT_CLAMP):

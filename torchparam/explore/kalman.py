@@ -80,6 +80,14 @@ class KalmanExplorer(ExplorationModule):
 
     HPARAMS = {"beta": Number(ge=0), "phi": Number(ge=0), "nu": Number(ge=0), "sigma_max": Number(gt=0),
                "sigma_zero": Number(gt=0)}
+    beta: Tensor
+    phi: Tensor
+    nu: Tensor
+    sigma_max: Tensor
+    sigma_zero: Tensor
+    state: Tensor
+    predicted: Tensor
+    actions: Tensor
 
     def __init__(self, runs: int, num_actions: int, num_params: int, *, gamma: float = 0.9, beta: float = 50.0,
                  phi: float = 7.0, nu: float = 650.0, sigma_max: float = 20.0, sigma_zero: float = 1.0,
@@ -169,10 +177,12 @@ class KalmanExplorer(ExplorationModule):
 
     def _set_predicted(self, value: bool) -> None:
         self.predicted.fill_(value)
+        known: tuple[Tensor | None, int | None, bool]
         if torch.compiler.is_compiling():  # a compiled step always predicts in act and corrects in observe
-            self._predicted_known = (None, None, value)
+            known = (None, None, value)
         else:
-            self._predicted_known = (self.predicted, self.predicted._version, value)
+            known = (self.predicted, self.predicted._version, value)
+        self._predicted_known = known
 
     def _was_predicted(self) -> bool | None:
         """The ``predicted`` buffer as this process last wrote it, or None if it was loaded or moved since."""

@@ -131,6 +131,24 @@ class MetaExplorer(ExplorationModule):
     """
 
     HPARAMS = {**META_HPARAMS, "noise": Number(ge=0), "noise_hold": Number(integer=True, ge=1)}
+    tau1: Tensor
+    tau2: Tensor
+    mu: Tensor
+    b0: Tensor
+    slope: Tensor
+    g: Tensor
+    sigma_max: Tensor
+    sigma_zero: Tensor
+    noise: Tensor
+    noise_hold: Tensor
+    integrated: Tensor
+    filter_r: Tensor
+    r_short: Tensor
+    r_long: Tensor
+    m: Tensor
+    perturbation: Tensor
+    noise_age: Tensor
+    steps: Tensor
 
     def __init__(self, runs: int, num_actions: int, num_params: int, *, reading: str = "integrated",
                  tau1: float = 3.0, tau2: float = 10.0, mu: float = 0.2, b0: float = 5.0,

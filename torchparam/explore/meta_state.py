@@ -95,6 +95,26 @@ class MetaStateExplorer(ExplorationModule):
     """
 
     HPARAMS = META_HPARAMS
+    tau1: Tensor
+    tau2: Tensor
+    mu: Tensor
+    b0: Tensor
+    slope: Tensor
+    g: Tensor
+    sigma_max: Tensor
+    sigma_zero: Tensor
+    integrated: Tensor
+    filter_r: Tensor
+    r_short: Tensor
+    r_long: Tensor
+    m: Tensor
+    r_short_sa: Tensor
+    r_long_sa: Tensor
+    m_sa: Tensor
+    keys: Tensor
+    used: Tensor
+    state: Tensor
+    visits: Tensor
 
     def __init__(self, runs: int, num_actions: int, num_params: int, *, states: int = 16, state_id: str = "auto",
                  resolution: float = 1e-3, sigma_per_action: bool = True, reading: str = "direct",

@@ -73,6 +73,11 @@ class KalmanTD(nn.Module):
         (torch.Size([2]), torch.Size([2, 3]), 1)
     """
 
+    mean: Tensor
+    cov: Tensor
+    steps: Tensor
+    point_weights: Tensor
+
     def __init__(self, runs: int, size: int, *, gamma: float, eta: float = 0.005,
                  var_obs: float = 0.07, kappa: float = 0.01, noise: str = "multiplicative",
                  weights: str = "code", init_mean: float = 0.0, init_cov: float = 1.0,

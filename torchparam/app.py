@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -126,7 +127,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
                               title=f"{explorer_name}, {exp.env.runs} runs")]
     failure: BaseException | None = None
     status = "ok"
-    with StopOnSignal() as stop:
+    with StopOnSignal() as stop, QuietWriterThreads():
         try:
             while exp.t < exp.steps and stop.received is None:
                 exp.step()
@@ -192,6 +193,28 @@ def write_failure(out_dir: Path, error: BaseException) -> None:
         (Path(out_dir) / ERROR).write_text(f"{type(error).__name__}: {error}\n\n" + "".join(lines))
     except OSError:  # a full disk: the error still reaches the caller and the console
         pass
+
+
+class QuietWriterThreads:
+    """A background writer (TensorBoard's) that fails with an OSError prints no traceback of its own.
+
+    Its writer raises the same error again at the next write from the loop, where the sink turns
+    it into one :class:`~torchparam.errors.OutputError` line; other thread errors print as usual.
+    """
+
+    def __enter__(self):
+        self.previous = threading.excepthook
+
+        def hook(args):
+            if not (args.exc_type is not None and issubclass(args.exc_type, OSError)):
+                self.previous(args)
+
+        threading.excepthook = hook
+        return self
+
+    def __exit__(self, *exc):
+        threading.excepthook = self.previous
+        return False
 
 
 class StopOnSignal:

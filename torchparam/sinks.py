@@ -95,11 +95,7 @@ class Checkpointer(Sink):
     def save(self, exp: Experiment) -> None:
         if self.artifacts.metrics_at != exp.t:
             self.artifacts.save_metrics(exp)
-        path = self.out_dir / CHECKPOINT
-        try:
-            save_checkpoint(path, exp, self.config_yaml, self.tb_written())
-        except OSError as error:
-            raise OutputError(f"could not write {path}: {error.strerror or error}") from error
+        save_checkpoint(self.out_dir / CHECKPOINT, exp, self.config_yaml, self.tb_written())  # OutputError on OSError
 
     def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
         if self.every and exp.t // self.every > t0 // self.every:

@@ -1,0 +1,140 @@
+"""Hostile and careless input: swept values, changed resumes, signals inside a step, NaN clamps, a full disk."""
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+import torchparam.run  # noqa: F401  (registers schemas and resolvers)
+from torchparam.app import Interrupted, build_experiment, run_experiment
+from torchparam.envs.engagement import EngagementTask
+from torchparam.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def compose_config(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=["runs=2", "steps=20", "figure=false", "progress=false", *overrides])
+
+
+def cli(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "torchparam.run", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, **kwargs)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["+sweep.explorer.beta=[-1]"], "sweep.explorer.beta must be a finite number >= 0, got -1"),
+    (["+sweep.agent.alpha_q=[-1]"], "sweep.agent.alpha_q must be a finite number >= 0, got -1"),
+    (["explorer=epsilon", "+sweep.explorer.eps_start=[5]"], "sweep.explorer.eps_start must be a finite number in [0, 1]"),
+    (["explorer=meta", "+sweep.explorer.m=[1]"], "sweep.explorer.m: not a per-run hyper-parameter"),
+    (["explorer=meta", "+sweep.explorer.tau1=[0]"], "sweep.explorer.tau1 must be a finite number > 0, got 0"),
+    (["+sweep.agent.gamma=[2]"], "sweep.agent.gamma must be a finite number in [0, 1], got 2"),
+    (["+sweep.explorer.sigma=[abc]"], "sweep.explorer.sigma must be a finite number > 0, got 'abc'"),
+    (["explorer=meta", "+sweep.explorer.sigma_zero=[30]"], "sigma_zero"),
+])
+def test_swept_values_meet_the_same_checks_as_plain_values(overrides, message):
+    with pytest.raises(ConfigError) as info:
+        build_experiment(compose_config(*overrides))
+    assert message in str(info.value)
+
+
+@pytest.mark.parametrize("explorer", ["fixed", "meta", "kalman", "epsilon", "meta_state"])
+def test_a_clamp_that_makes_every_probability_nan_is_refused(explorer):
+    with pytest.raises(ConfigError, match=r"explorer.clamp must be null or a number > 0, got -inf"):
+        build_experiment(compose_config(f"explorer={explorer}", "explorer.clamp=-inf"))
+
+
+@pytest.mark.parametrize("value", ["nan", "inf"])
+def test_the_fixed_explorer_refuses_a_beta_that_is_not_finite(value):
+    with pytest.raises(ConfigError, match=r"explorer.beta must be a finite number >= 0"):
+        build_experiment(compose_config(f"explorer.beta={value}"))
+
+
+@pytest.mark.parametrize("override, message", [
+    ("seed=100000000000000000000", "seed must be an integer in [0, "),
+    ("runs=100000000000000000000", "runs x steps must be at most 2,147,483,647"),
+    ("seed=-1", "seed must be an integer in [0, "),
+])
+def test_huge_runs_and_seeds_are_refused_by_name(override, message):
+    with pytest.raises(ConfigError) as info:
+        build_experiment(compose_config(override))
+    assert message in str(info.value)
+
+
+def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.rglob("*")}
+
+
+def test_a_refused_resume_leaves_the_run_as_it_was(tmp_path):
+    run = tmp_path / "run"
+    assert cli("runs=3", "steps=40", "figure=false", f"hydra.run.dir={run}").returncode == 0
+    before = snapshot(run)
+    for args in (["steps=80", "explorer=meta", "runs=7"], ["steps=40"], ["steps=80", "+sweep.explorer.sigma=[1]"]):
+        res = cli(f"resume={run}", *args)
+        assert res.returncode == 2, res.stderr
+        assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+    assert "explorer" in cli(f"resume={run}", "steps=80", "explorer=meta").stderr
+    assert snapshot(run) == before and not (run / "error.txt").exists()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["config"]["runs"] == 3
+
+
+def test_resume_of_a_missing_folder_or_a_file_names_it_and_creates_nothing(tmp_path):
+    missing = tmp_path / "missing"
+    res = cli(f"resume={missing}", "steps=40", f"hydra.sweep.dir={tmp_path}")
+    assert res.returncode == 2 and f"resume={missing}: no such run directory" in res.stderr
+    assert not missing.exists()
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    res = cli(f"resume={a_file}", "steps=40")
+    assert res.returncode == 2 and "expected a run directory" in res.stderr and a_file.read_text() == "x"
+
+
+def test_a_signal_inside_a_step_takes_effect_at_the_step_boundary(tmp_path, monkeypatch):
+    """The handler only sets a flag: the step it lands in completes, so the resume is bitwise."""
+    cfg = compose_config("runs=3", "steps=120", "env.switch_period=50")
+    original, calls = EngagementTask.step, {"n": 0}
+
+    def step(self, action, generator=None):
+        calls["n"] += 1
+        if calls["n"] == 50:  # after this step's action and parameter were drawn
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, action, generator)
+
+    monkeypatch.setattr(EngagementTask, "step", step)
+    with pytest.raises(Interrupted) as info:
+        run_experiment(cfg, tmp_path / "a")
+    monkeypatch.undo()
+    assert info.value.step == 50 and info.value.signum == signal.SIGTERM
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["status"] == "interrupted"
+    resume = compose_config("runs=3", "steps=120", "env.switch_period=50", f"resume={tmp_path / 'a'}")
+    run_experiment(resume, tmp_path / "a", overrides=[f"resume={tmp_path / 'a'}", "steps=120"])
+    run_experiment(cfg, tmp_path / "b")
+    a, b = np.load(tmp_path / "a" / "metrics.npz"), np.load(tmp_path / "b" / "metrics.npz")
+    assert sorted(a) == sorted(b)
+    for name in b:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def _small_files():
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG instead of killing
+    resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+
+def test_a_full_disk_stops_with_one_line_and_keeps_the_small_artifacts(tmp_path):
+    res = cli("runs=10", "steps=2000", f"hydra.run.dir={tmp_path}", preexec_fn=_small_files)
+    assert res.returncode == 4, res.stderr
+    assert res.stderr.count("\n") == 1 and "could not write" in res.stderr and "Traceback" not in res.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())  # TensorBoard failed first, at flush_every
+    assert summary["status"] == "failed" and summary["steps_done"] == 1000 and summary["mean_engagement"] >= 0
+    assert (tmp_path / "error.txt").read_text().startswith("OutputError: ")
+    assert not list(tmp_path.glob("*.tmp*")), "no partial file is left behind"
+    assert not (tmp_path / "checkpoint.pt").exists(), "no checkpoint without the metrics.npz it needs"

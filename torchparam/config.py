@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 from hydra.core.config_store import ConfigStore
 from hydra.errors import InstantiationException
@@ -20,7 +20,7 @@ __all__ = ["ConfigError", "build", "check_run_config", "register_configs", "to_c
 class EngagementDynamicsConfig:
     """The engagement dynamics and reward shared by ``env=engagement`` and ``env=multi_context``."""
 
-    reward: str = "paper"
+    reward: str = "paper"  # paper: 0.3 E' + 0.7 (E' - E); code: the authors' 0.3 (E'-5)/5 + 1.4 (E' - E)
     num_actions: int = 6
     low: float = -100.0
     high: float = 100.0
@@ -31,7 +31,7 @@ class EngagementDynamicsConfig:
     eta_down: float = 0.05
     sigma_star: float = 10.0
     lam: float = 0.7
-    switch_period: int = 1000
+    switch_period: int = 1000  # the optimal tuple alternates every switch_period steps...
 
 
 @dataclass
@@ -39,26 +39,30 @@ class EngagementEnvConfig(EngagementDynamicsConfig):
     """``env=engagement``: the paper's single-state task (see :class:`torchparam.envs.engagement.EngagementTask`)."""
 
     _target_: str = "torchparam.envs.engagement.EngagementTask"
-    params: str = "continuous"
+    params: str = "continuous"  # or grid (grid_points values in [low, high])
     grid_points: int = 41
-    features: str = "bias"
-    alternate: List[Any] = field(
+    features: str = "bias"  # bias: constant 1 (tabular); tcds: the authors' [0 1 1 0 0]
+    alternate: List[Any] = field(  # ...through these tuples (action as a1..a6 or a 0-based index)
         default_factory=lambda: [{"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}]
     )
-    schedule: Optional[List[Any]] = None
+    # or explicit entries [{start: 0, action: a6, param: -20}, ...] (overrides alternate)
+    schedule: List[Any] | None = None
 
 
 @dataclass
 class GymEnvConfig:
-    """``env=gym``: any Gymnasium env with a parameterized action space (see :class:`torchparam.envs.gym_adapter.GymAdapter`)."""
+    """``env=gym``: any Gymnasium env with a parameterized action space.
+
+    See :class:`torchparam.envs.gym_adapter.GymAdapter`.
+    """
 
     _target_: str = "torchparam.envs.gym_adapter.GymAdapter"
-    id: str = "torchparam/Platform-v0"
-    make_kwargs: Dict[str, Any] = field(default_factory=dict)
-    max_episode_steps: Optional[int] = None
-    vectorization: str = "sync"
-    seed: Optional[int] = None
-    rescale: bool = False
+    id: str = "torchparam/Platform-v0"  # the registered id (gymnasium.make)
+    make_kwargs: Dict[str, Any] = field(default_factory=dict)  # keyword arguments for gymnasium.make
+    max_episode_steps: int | None = None  # a time limit to add (null: the registered one)
+    vectorization: str = "sync"  # sync (one process) or async (a process per copy)
+    seed: int | None = None  # copy i is reset with seed + i; null: drawn from the run's seed
+    rescale: bool = False  # expose every parameter on [-1, 1] (mapped affinely to its Box)
 
 
 @dataclass
@@ -66,26 +70,32 @@ class PlatformEnvConfig:
     """``env=platform``: the batched Platform domain (see :func:`torchparam.envs.gym_adapter.platform`)."""
 
     _target_: str = "torchparam.envs.gym_adapter.platform"
-    max_steps: int = 200
-    noise: bool = True
-    rescale: bool = True
+    max_steps: int = 200  # macro steps before truncation
+    noise: bool = True  # the reference's noise; false: deterministic dynamics
+    rescale: bool = True  # run, hop and leap parameters all on [-1, 1] (mapped to [0, 30], [0, 720], [0, 430])
 
 
 @dataclass
 class MultiContextEnvConfig(EngagementDynamicsConfig):
-    """``env=multi_context``: S contexts with their own optimal tuples (see :class:`torchparam.envs.multi_context.MultiContextEngagement`)."""
+    """``env=multi_context``: S contexts with their own optimal tuples; each context's tuple changes every
+    ``switch_period`` steps, shifted by ``s * switch_period / S`` for context s when ``stagger``.
+
+    See :class:`torchparam.envs.multi_context.MultiContextEngagement`.
+    """
 
     _target_: str = "torchparam.envs.multi_context.MultiContextEngagement"
-    contexts: int = 3
-    observation: str = "onehot"
+    contexts: int = 3  # S
+    observation: str = "onehot"  # onehot: [R, S] one-hot; features: a fixed random vector of feature_dim per context
     feature_dim: int = 8
     feature_seed: int = 0
-    feature_noise: float = 0.0
+    feature_noise: float = 0.0  # N(0, feature_noise^2) added to the features at every step
+    # cycle: context (t // context_period) mod S; random: a change with probability context_prob
     context_mode: str = "cycle"
     context_period: int = 50
     context_prob: float = 0.02
-    stagger: bool = True
-    alternate: Optional[List[Any]] = None
+    stagger: bool = True  # ...shifted by s * switch_period / S for context s
+    # per context, a list of {action, param} tuples; null: two drawn per context (schedule_seed)
+    alternate: List[Any] | None = None
     schedule_seed: int = 0
 
 
@@ -98,18 +108,18 @@ class ActorCriticConfig:
     alpha_q: float = 0.6
     alpha_critic: float = 0.6
     alpha_actor: float = 0.6
-    actor_rule: str = "delta"
-    hidden: List[int] = field(default_factory=list)
+    actor_rule: str = "delta"  # delta: every step, scaled by delta (the paper); cacla: only when delta > 0
+    hidden: List[int] = field(default_factory=list)  # [] = linear (tabular) nets; e.g. [64, 64] for an MLP
     activation: str = "tanh"
     init_scale: float = 1.0
-    theta_init: Any = 0.0
+    theta_init: Any = 0.0  # a number, or uniform (within the action bounds)
     grad: str = "auto"
-    init: str = "uniform"
-    out_init_scale: float = 0.0
-    normalize: str = "none"
-    theta_bound: str = "none"
-    actor_error: str = "td"
-    step: str = "plain"
+    init: str = "uniform"  # uniform, normal, orthogonal
+    out_init_scale: float = 0.0  # 0: every net starts at its offset
+    normalize: str = "none"  # running: standardise observations with running per-run statistics
+    theta_bound: str = "none"  # tanh: squash theta(s) into each action's bounds
+    actor_error: str = "td"  # q: scale the actor's step by the executed action's Q-learning error
+    step: str = "plain"  # normalized: each step moves the output by alpha * error (stable for MLPs)
 
 
 @dataclass
@@ -118,8 +128,9 @@ class FixedExplorerConfig:
 
     _target_: str = "torchparam.explore.fixed.FixedExplorer"
     beta: float = 4.0
+    # the Figure 2 baseline, "obtained through parameter optimization"; Figures 1A and 1B set 20 and 10
     sigma: float = 19.0
-    clamp: Optional[float] = 700.0
+    clamp: float | None = 700.0
 
 
 @dataclass
@@ -127,19 +138,19 @@ class MetaExplorerConfig:
     """``explorer=meta`` (see :class:`torchparam.explore.meta.MetaExplorer`)."""
 
     _target_: str = "torchparam.explore.meta.MetaExplorer"
-    reading: str = "integrated"
-    tau1: float = 3.0
-    tau2: float = 10.0
-    mu: float = 0.2
-    b0: float = 5.0
-    slope: float = 1.0
-    g: float = 3.0
-    sigma_max: float = 20.0
-    sigma_zero: float = 19.8
-    long_average: str = "r_bar"
-    noise: float = 0.0
-    noise_hold: int = 100
-    clamp: Optional[float] = 700.0
+    reading: str = "integrated"  # integrated (the code) or direct (the paper's eq. 6)
+    tau1: float = 3.0  # short-term average time constant (steps)
+    tau2: float = 10.0  # long-term average time constant (steps)
+    mu: float = 0.2  # meta learning rate
+    b0: float = 5.0  # F offset: beta at m = 0
+    slope: float = 1.0  # F slope
+    g: float = 3.0  # G gain
+    sigma_max: float = 20.0  # G ceiling
+    sigma_zero: float = 19.8  # G(0)
+    long_average: str = "r_bar"  # the long average filters r_bar (eq. 5) or r (the code's second variant)
+    noise: float = 0.0  # > 0: Schweighofer-Doya perturbation of m, standard deviation (beyond the paper)
+    noise_hold: int = 100  # decisions each perturbation is held
+    clamp: float | None = 700.0
 
 
 @dataclass
@@ -148,9 +159,10 @@ class MetaStateExplorerConfig:
 
     _target_: str = "torchparam.explore.meta_state.MetaStateExplorer"
     states: int = 16
+    # auto (onehot, else table), onehot, hash (quantised obs hashed mod states), table (learned ids)
     state_id: str = "auto"
-    resolution: float = 1e-3
-    sigma_per_action: bool = True
+    resolution: float = 1e-3  # quantisation step of hash and table
+    sigma_per_action: bool = True  # sigma(s, a) from per state-action averages (false: sigma(s))
     reading: str = "direct"
     tau1: float = 10.0
     tau2: float = 50.0
@@ -161,7 +173,7 @@ class MetaStateExplorerConfig:
     sigma_max: float = 20.0
     sigma_zero: float = 1.0
     long_average: str = "r_bar"
-    clamp: Optional[float] = 700.0
+    clamp: float | None = 700.0
 
 
 @dataclass
@@ -169,22 +181,22 @@ class KalmanExplorerConfig:
     """``explorer=kalman`` (see :class:`torchparam.explore.kalman.KalmanExplorer`); gamma follows the agent's."""
 
     _target_: str = "torchparam.explore.kalman.KalmanExplorer"
-    gamma: float = II("agent.gamma")
-    beta: float = 50.0
-    phi: float = 7.0
-    nu: float = 650.0
-    sigma_max: float = 20.0
-    sigma_zero: float = 1.0
-    eta: float = 0.005
-    var_obs: float = 0.07
-    kappa: float = 0.01
-    noise: str = "multiplicative"
-    weights: str = "code"
+    gamma: float = II("agent.gamma")  # the filter's discount follows the agent's
+    beta: float = 50.0  # inverse temperature of the bonus softmax (the authors' tcds_kalman value)
+    phi: float = 7.0  # weight of the variance bonus (the authors: 7 to 10)
+    nu: float = 650.0  # gain of the width sigmoid (the authors' value)
+    sigma_max: float = 20.0  # ceiling of the width
+    sigma_zero: float = 1.0  # width at P_aa = 0
+    eta: float = 0.005  # evolution noise, P += eta P at every decision
+    var_obs: float = 0.07  # observation noise variance
+    kappa: float = 0.01  # unscented-transform spread
+    noise: str = "multiplicative"  # or additive (P += eta I)
+    weights: str = "code"  # the authors' sigma-point weights; textbook sums to one
     init_mean: float = 0.0
     init_cov: float = 1.0
-    on_failure: str = "raise"
-    states: int = 1
-    clamp: Optional[float] = 700.0
+    on_failure: str = "raise"  # a covariance that loses positive definiteness: raise, or repair (jitter)
+    states: int = 1  # 1: single-state task; S: one-hot observations of length S (S * K values)
+    clamp: float | None = 700.0
 
 
 @dataclass
@@ -194,11 +206,11 @@ class EpsilonExplorerConfig:
     _target_: str = "torchparam.explore.epsilon.EpsilonExplorer"
     eps_start: float = 1.0
     eps_end: float = 0.1
-    anneal_steps: int = 1000
-    mode: str = "greedy"
-    beta: float = 4.0
-    sigma: float = 0.0
-    clamp: Optional[float] = 700.0
+    anneal_steps: int = 1000  # decisions (H&S: 10,000 updates, for far longer runs than the 4000 steps here)
+    mode: str = "greedy"  # greedy: argmax Q; softmax: softmax(beta Q)
+    beta: float = 4.0  # softmax mode only
+    sigma: float = 0.0  # 0: exploit with theta itself; > 0: N(theta, sigma^2)
+    clamp: float | None = 700.0
 
 
 @dataclass
@@ -243,7 +255,7 @@ class RunConfig:
     figure: bool = True
     checkpoint: bool = True
     checkpoint_every: int = 0
-    resume: Optional[str] = None
+    resume: str | None = None
     check_finite: bool = True
     threads: int = 1
     compile: int = 0

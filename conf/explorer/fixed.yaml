@@ -1,7 +1,6 @@
 # Constant exploration (no active exploration): Figures 1A, 1B; sigma 19 in Figure 2.
+# Defaults and what each key means: FixedExplorerConfig in torchparam/config.py (the one place they are
+# written); `python -m torchparam.run explorer=fixed --cfg job` prints them composed.
 defaults:
   - fixed_schema
   - _self_
-
-beta: 4.0
-sigma: 19.0   # the Figure 2 baseline, "obtained through parameter optimization"; Figures 1A and 1B set 20 and 10

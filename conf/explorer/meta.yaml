@@ -12,19 +12,8 @@
 # 7.6 +- 1.2, about 9.1-9.7 over the last 200 steps of each phase. The best direct reading
 # (the paper's eq. 6, m = mu (r_bar - r_bbar): tau1 1, tau2 400, mu 1, b0 10, g 100, sigma_zero 19,
 # long_average r) also passes but holds less: 7.3 +- 1.2 over 40 seeds.
+# Defaults and what each key means: MetaExplorerConfig in torchparam/config.py (the one place they are
+# written); `python -m torchparam.run explorer=meta --cfg job` prints them composed.
 defaults:
   - meta_schema
   - _self_
-
-reading: integrated   # integrated (the code) or direct (the paper's eq. 6)
-tau1: 3.0             # short-term average time constant (steps)
-tau2: 10.0            # long-term average time constant (steps)
-mu: 0.2               # meta learning rate
-b0: 5.0               # F offset: beta at m = 0
-slope: 1.0            # F slope
-g: 3.0                # G gain
-sigma_max: 20.0       # G ceiling
-sigma_zero: 19.8      # G(0)
-long_average: r_bar   # the long average filters r_bar (eq. 5) or r (the code's second variant)
-noise: 0.0            # > 0: Schweighofer-Doya perturbation of m, standard deviation (beyond the paper)
-noise_hold: 100       # decisions each perturbation is held

@@ -1,0 +1,100 @@
+"""Batched per-run networks: multi-pass Q, the actor, Polyak updates and per-run clipping."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchparam.errors import ConfigError
+from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, per_run_norm, polyak_update
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread (the sizes here are small; several threads only contend)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _q(sizes=(1, 2, 1), runs=2, hidden=(16, 8)):
+    return MultiPassQ(runs, 5, list(sizes), hidden=hidden, generator=torch.Generator().manual_seed(0))
+
+
+def test_multipass_q_equals_k_separate_evaluations():
+    q = _q()
+    gen = torch.Generator().manual_seed(1)
+    obs, params = torch.randn(2, 7, 5, generator=gen), torch.randn(2, 7, 4, generator=gen)
+    out = q(obs, params)
+    assert out.shape == (2, 7, 3)
+    offsets, sizes = [0, 1, 3], [1, 2, 1]
+    for k in range(3):  # pass k: the full network on [s, x] with every parameter but x_k zeroed
+        x = torch.zeros_like(params)
+        x[..., offsets[k]:offsets[k] + sizes[k]] = params[..., offsets[k]:offsets[k] + sizes[k]]
+        torch.testing.assert_close(out[..., k], q.full_pass(obs, x)[..., k], rtol=1e-5, atol=1e-6)
+    # and the value of action k does not depend on the other actions' parameters
+    other = params.clone()
+    other[..., 1:] = 5.0
+    torch.testing.assert_close(q(obs, other)[..., 0], out[..., 0], rtol=1e-5, atol=1e-6)
+
+
+def test_multipass_chosen_equals_the_gathered_pass():
+    q = _q()
+    gen = torch.Generator().manual_seed(2)
+    obs, params = torch.randn(2, 9, 5, generator=gen), torch.randn(2, 9, 4, generator=gen)
+    action = torch.randint(0, 3, (2, 9), generator=gen)
+    torch.testing.assert_close(q.chosen(obs, params, action), q(obs, params).gather(-1, action.unsqueeze(-1))[..., 0],
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_runs_have_their_own_weights_and_outputs():
+    q = _q(runs=3)
+    obs, params = torch.randn(3, 4, 5), torch.randn(3, 4, 4)
+    out = q(obs, params)
+    obs2 = obs.clone()
+    obs2[1] += 1.0
+    out2 = q(obs2, params)
+    assert torch.equal(out2[0], out[0]) and torch.equal(out2[2], out[2]) and not torch.equal(out2[1], out[1])
+    assert not torch.equal(q.out.weight[0], q.out.weight[1])  # independent initial draws
+
+
+def test_param_actor_starts_near_zero_and_passthrough_sets_priors():
+    actor = ParamActor(2, 5, 3, hidden=(16,), generator=torch.Generator().manual_seed(0))
+    x = actor(torch.randn(2, 6, 5))
+    assert x.shape == (2, 6, 3) and x.abs().max() < 0.05
+    actor.set_passthrough(torch.zeros(5, 3), torch.tensor([-0.8, -0.97, 0.86]))
+    x = actor(torch.randn(2, 6, 5))
+    torch.testing.assert_close(x.mean((0, 1)), torch.tensor([-0.8, -0.97, 0.86]), atol=0.05, rtol=0)
+    assert "pass_bias" not in dict(actor.named_parameters())  # fixed: a buffer, never trained
+
+
+def test_polyak_update_and_hard_copy():
+    src, tgt = _q(), _q()
+    for p in src.parameters():
+        p.data.fill_(1.0)
+    for p in tgt.parameters():
+        p.data.fill_(0.0)
+    polyak_update(tgt, src, 0.1)
+    assert all(torch.allclose(p, torch.full_like(p, 0.1)) for p in tgt.parameters())
+    polyak_update(tgt, src, 0.1)
+    assert all(torch.allclose(p, torch.full_like(p, 0.19)) for p in tgt.parameters())
+    polyak_update(tgt, src, 1.0)
+    assert all(torch.equal(p, s) for p, s in zip(tgt.parameters(), src.parameters()))
+    with pytest.raises(ConfigError, match="tau must be a finite number in"):
+        polyak_update(tgt, src, 1.5)
+
+
+def test_clip_per_run_scales_each_run_alone():
+    grads = [torch.tensor([[3.0, 0.0], [0.3, 0.0]]), torch.tensor([[[4.0]], [[0.4]]])]
+    norms = clip_per_run_(grads, 1.0)
+    assert norms.tolist() == [pytest.approx(5.0), pytest.approx(0.5)]
+    assert per_run_norm(grads).tolist() == [pytest.approx(1.0, abs=1e-5), pytest.approx(0.5)]
+    assert grads[0][1].tolist() == [pytest.approx(0.3), 0.0]  # run 1 was within the bound: untouched
+
+
+def test_bad_sizes_name_the_key():
+    with pytest.raises(ConfigError, match=r"hidden\[0\] must be an integer >= 1, got 0"):
+        MultiPassQ(1, 3, [1], hidden=(0,))
+    with pytest.raises(ConfigError, match="activation must be one of"):
+        ParamActor(1, 3, 1, activation="swish")

@@ -1,0 +1,155 @@
+"""The multi-pass P-DQN learner: run independence, learning on tiny tasks, options and errors."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchparam.envs.base import StepResult, TensorEnv
+from torchparam.errors import ConfigError
+from torchparam.learners import PDQNLearner, Transition, evaluate_greedy
+from torchparam.spaces import ParamActionSpace
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread (the sizes here are small; several threads only contend)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+SMALL = dict(hidden=(32,), actor_hidden=(32,), batch_size=32, replay_capacity=500, learning_starts=32)
+
+
+class PeakTask(TensorEnv):
+    """One state; action 1 pays ``1 - (x - 0.5)^2``, the others 0.2; episodes of one step."""
+
+    def __init__(self, runs: int):
+        self.runs, self.obs_dim = runs, 2
+        self.space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+
+    def reset(self, generator=None):
+        return torch.ones(self.runs, 2)
+
+    def step(self, action, generator=None):
+        reward = torch.where(action.action == 1, 1 - (action.param[:, 0] - 0.5) ** 2, torch.full((self.runs,), 0.2))
+        obs, yes = torch.ones(self.runs, 2), torch.ones(self.runs, dtype=torch.bool)
+        return StepResult(obs, reward, yes, ~yes, obs, {})
+
+
+def _train(learner: PDQNLearner, env: TensorEnv, steps: int, seed: int = 0) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    obs = env.reset(gen)
+    for _ in range(steps):
+        act = learner.act(obs, gen)
+        res = env.step(act, gen)
+        learner.observe(Transition(obs, act.action, act.param, res.reward, res.next_obs, res.terminated,
+                                   res.truncated))
+        learner.update(gen)
+        obs = res.obs
+
+
+def _learner(runs: int, **kw) -> PDQNLearner:
+    opts = dict(SMALL, epsilon_episodes=100, random_params=True, lr_q=3e-3, lr_actor=3e-3, gamma=0.0, ou_sigma=0.1)
+    opts.update(kw)
+    return PDQNLearner(runs, 2, ParamActionSpace.uniform(3, 1, -1.0, 1.0), generator=torch.Generator().manual_seed(0),
+                       **opts)
+
+
+def test_learns_the_best_action_and_its_parameter():
+    learner = _learner(2)
+    _train(learner, PeakTask(2), 400)
+    act = learner.act(torch.ones(2, 2), explore=False)
+    assert act.action.tolist() == [1, 1]
+    assert (act.param[:, 0] - 0.5).abs().max() < 0.15
+    returns = evaluate_greedy(learner, PeakTask(2), 5)
+    assert returns.shape == (2, 5) and bool((returns > 0.97).all())
+
+
+def test_cacla_rule_learns_the_parameter_too():
+    learner = _learner(1, actor_rule="cacla")
+    _train(learner, PeakTask(1), 400)
+    act = learner.act(torch.ones(1, 2), explore=False)
+    assert act.action.tolist() == [1] and abs(act.param[0, 0].item() - 0.5) < 0.2
+
+
+def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 150) -> None:
+    data = torch.Generator().manual_seed(data_seed)
+    draws = torch.Generator().manual_seed(7)
+    for i in range(steps):
+        obs = torch.rand(2, 2, generator=data)
+        action = torch.randint(0, 3, (2,), generator=data)
+        param = torch.rand(2, 1, generator=data) * 2 - 1
+        reward = torch.rand(2, generator=data)
+        term = torch.rand(2, generator=data) < 0.2
+        if change_run1:  # run 1 sees other numbers
+            obs[1], reward[1], param[1] = obs[1] * 3 + 1, reward[1] * -5, -param[1]
+        learner.observe(Transition(obs, action, param, reward, torch.rand(2, 2, generator=data), term,
+                                   torch.zeros(2, dtype=torch.bool)))
+        learner.update(draws)
+        del i
+
+
+@pytest.mark.parametrize("opts", [{}, {"n_step": 3, "beta": 0.5, "actor_rule": "cacla", "optimizer": "sgd"},
+                                  {"target_update": "hard", "target_period": 20, "multipass": False, "loss": "huber"}])
+def test_runs_are_independent_bitwise(opts):
+    """Changing run 1's data leaves run 0's weights, optimiser moments and targets bit for bit the same."""
+    a = _learner(2, gamma=0.9, learning_starts=32, **opts)
+    b = _learner(2, gamma=0.9, learning_starts=32, **opts)
+    _feed(a, 0, change_run1=False)
+    _feed(b, 0, change_run1=True)
+    assert a.updates == b.updates > 100
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
+        if pa.ndim == 0 or pa.shape[0] != 2 or name.startswith(("explorer.low", "explorer.high")):
+            continue
+        assert torch.equal(pa[0], pb[0]), name
+    moved = [n for (n, pa), pb in zip(a.state_dict().items(), b.state_dict().values())
+             if n.startswith("q.") and not torch.equal(pa[1], pb[1])]
+    assert moved  # run 1 did learn something else
+    for group in ("q_optimizer", "actor_optimizer"):
+        sa, sb = getattr(a, group).state_dict()["state"], getattr(b, group).state_dict()["state"]
+        for key in sa:
+            for moment in ("exp_avg", "exp_avg_sq", "momentum_buffer"):
+                if moment in sa[key] and sa[key][moment] is not None:
+                    assert torch.equal(sa[key][moment][0], sb[key][moment][0])
+
+
+def test_no_update_before_learning_starts_and_stats_after():
+    learner = _learner(1, learning_starts=50)
+    gen = torch.Generator().manual_seed(0)
+    for i in range(49):
+        act = learner.act(torch.ones(1, 2), gen)
+        learner.observe(Transition(torch.ones(1, 2), act.action, act.param, torch.ones(1), torch.ones(1, 2),
+                                   torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)))
+        assert learner.update(gen) == {}, i
+    learner.observe(Transition(torch.ones(1, 2), act.action, act.param, torch.ones(1), torch.ones(1, 2),
+                               torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)))
+    stats = learner.update(gen)
+    assert set(stats) == {"q_loss", "q_grad_norm", "actor_grad_norm"} and stats["q_loss"].shape == (1,)
+
+
+def test_initial_params_set_the_greedy_parameters():
+    learner = _learner(2)
+    learner.set_initial_params(torch.tensor([-0.8, -0.97, 0.86]))
+    act = learner.act(torch.ones(2, 2), explore=False)
+    expect = torch.tensor([-0.8, -0.97, 0.86])[act.action]
+    torch.testing.assert_close(act.param[:, 0], expect, atol=0.01, rtol=0)
+
+
+def test_observations_are_scaled_to_minus_one_one():
+    learner = _learner(1, obs_low=torch.zeros(2), obs_high=torch.tensor([1.0, 4.0]))
+    assert learner.scale_obs(torch.tensor([[0.0, 4.0]])).tolist() == [[-1.0, 1.0]]
+    assert learner.scale_obs(torch.tensor([[0.5, 1.0]])).tolist() == [[0.0, -0.5]]
+
+
+def test_config_errors_name_the_key():
+    space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    with pytest.raises(ConfigError, match="actor_rule must be one of \\['pdqn', 'cacla'\\], got 'sgd'"):
+        PDQNLearner(1, 2, space, actor_rule="sgd")
+    with pytest.raises(ConfigError, match="lr_q must be a finite number > 0, got 0"):
+        PDQNLearner(1, 2, space, lr_q=0)
+    with pytest.raises(ConfigError, match="param_sizes must give 3 sizes"):
+        PDQNLearner(1, 2, space, param_sizes=[1, 1])
+    with pytest.raises(ConfigError, match="beta must be a finite number in \\[0, 1\\], got 2"):
+        PDQNLearner(1, 2, space, beta=2)

@@ -1,0 +1,103 @@
+"""Per-run replay: ring layout, uniform sampling from a generator, n-step windows and Monte-Carlo returns."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchparam.errors import ConfigError
+from torchparam.learners.replay import RunReplay, Transition
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread (the sizes here are small; several threads only contend)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _add(buf: RunReplay, reward, terminated=None, truncated=None, runs: int = 2):
+    reward = torch.as_tensor(reward, dtype=torch.float32).expand(runs)
+    no = torch.zeros(runs, dtype=torch.bool)
+    term = no if terminated is None else torch.as_tensor(terminated)
+    trunc = no if truncated is None else torch.as_tensor(truncated)
+    obs = reward.unsqueeze(1).expand(runs, 3).clone()  # the observation records the reward, to check pairings
+    buf.add(Transition(obs, torch.zeros(runs, dtype=torch.long), torch.zeros(runs, 2), reward, obs + 0.5, term, trunc))
+
+
+def test_uniform_sampling_over_the_held_transitions_after_wrapping():
+    buf = RunReplay(2, 5, obs_dim=3, param_width=2, gamma=0.9)
+    for i in range(8):  # 8 written, the last 5 (rewards 3..7) held
+        _add(buf, float(i))
+    assert len(buf) == 5
+    b = buf.sample(20_000, torch.Generator().manual_seed(0))
+    assert b.reward.shape == (2, 20_000) and b.obs.shape == (2, 20_000, 3)
+    assert set(b.reward.unique().tolist()) == {3.0, 4.0, 5.0, 6.0, 7.0}
+    counts = torch.stack([(b.reward == v).float().mean(1) for v in range(3, 8)])  # [5, R]
+    assert (counts - 0.2).abs().max() < 0.015  # 20,000 draws: sd of a frequency is 0.003
+    assert torch.equal(b.obs[..., 0], b.reward)  # rows stay paired
+    assert not torch.equal(b.slot[0], b.slot[1])  # each run draws its own slots
+
+
+def test_sampling_is_reproducible_from_the_generator():
+    buf = RunReplay(3, 50, obs_dim=3, param_width=2, gamma=0.9)
+    for i in range(30):
+        _add(buf, float(i), runs=3)
+    a = buf.sample(64, torch.Generator().manual_seed(5))
+    b = buf.sample(64, torch.Generator().manual_seed(5))
+    assert torch.equal(a.slot, b.slot) and torch.equal(a.reward, b.reward)
+
+
+def test_monte_carlo_returns_are_written_when_the_episode_ends():
+    buf = RunReplay(2, 10, obs_dim=3, param_width=2, gamma=0.5)
+    _add(buf, 1.0)
+    _add(buf, 2.0)
+    assert not bool(buf.mc_valid.any())
+    _add(buf, 4.0, terminated=[True, False])  # run 0's episode ends; run 1's goes on
+    assert buf.mc_return[0, :3].tolist() == [3.0, 4.0, 4.0] and bool(buf.mc_valid[0, :3].all())
+    assert not bool(buf.mc_valid[1].any())
+    _add(buf, 8.0, truncated=[False, True])  # run 1's ends by truncation after 4 steps; run 0 starts anew
+    assert buf.mc_return[1, :4].tolist() == [1 + 1 + 1 + 1.0, 2 + 2 + 2.0, 4 + 4.0, 8.0]
+    assert buf.mc_valid[0].tolist()[:4] == [True, True, True, False]
+
+
+def test_n_step_windows_at_sampling_time():
+    buf = RunReplay(1, 10, obs_dim=3, param_width=2, gamma=0.5, n_step=3)
+    for r, term in [(1.0, False), (2.0, False), (4.0, True), (8.0, False), (16.0, False)]:
+        _add(buf, r, terminated=[term], runs=1)
+    b = buf.sample(2000, torch.Generator().manual_seed(0))
+    expect = {  # first reward -> (n-step reward, discount, bootstrap obs)
+        1.0: (1 + 1 + 1.0, 0.0, 4.5),  # 1, 2, 4 (terminal): no bootstrap
+        2.0: (2 + 2.0, 0.0, 4.5),
+        4.0: (4.0, 0.0, 4.5),
+        8.0: (8 + 8.0, 0.25, 16.5),  # the newest transition ends the window: 2 steps
+        16.0: (16.0, 0.5, 16.5),
+    }
+    first = b.obs[0, :, 0]
+    for v, (reward, discount, nxt) in expect.items():
+        sel = first == v
+        assert bool(sel.any())
+        assert torch.allclose(b.reward[0, sel], torch.tensor(reward))
+        assert torch.allclose(b.discount[0, sel], torch.tensor(discount))
+        assert torch.allclose(b.next_obs[0, sel, 0], torch.tensor(nxt))
+
+
+def test_state_dict_round_trip_keeps_the_count():
+    buf = RunReplay(2, 4, obs_dim=3, param_width=2, gamma=0.9)
+    for i in range(6):
+        _add(buf, float(i))
+    other = RunReplay(2, 4, obs_dim=3, param_width=2, gamma=0.9)
+    other.load_state_dict(buf.state_dict())
+    assert len(other) == 4
+    assert torch.equal(other.sample(16, torch.Generator().manual_seed(1)).reward,
+                       buf.sample(16, torch.Generator().manual_seed(1)).reward)
+
+
+def test_errors_name_the_problem():
+    with pytest.raises(ConfigError, match="replay.capacity must be an integer >= 1, got 0"):
+        RunReplay(1, 0, obs_dim=1, param_width=1, gamma=0.9)
+    buf = RunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.9)
+    with pytest.raises(ConfigError, match="empty buffer"):
+        buf.sample(4)

@@ -1,0 +1,257 @@
+"""Batched per-run networks for replay learners: inputs ``[R, B, in]``, every weight ``[R, ...]``.
+
+:mod:`torchparam.nets` holds the one-transition networks of the online agent (inputs ``[R, in]``);
+learners that train on minibatches need a batch axis as well, and the layers here add it, one
+``baddbmm`` per layer for all runs. Nothing is shared between runs: the gradient of a sum of
+per-run losses is every run's own gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from torchparam.checks import choice, integer, number
+from torchparam.errors import ConfigError
+
+#: Initial weights: ``kaiming`` N(0, 2 / fan_in) (He et al. 2015, for ReLU, MP-DQN's hidden layers);
+#: ``torch`` U(+-1 / sqrt(fan_in)) (``nn.Linear``'s default, MP-DQN's Q output layer); ``normal`` N(0, std^2);
+#: ``zeros``.
+INITS = ("kaiming", "torch", "normal", "zeros")
+ACTIVATIONS = {"relu": torch.relu, "leaky_relu": nn.functional.leaky_relu, "tanh": torch.tanh}
+
+
+def _weight(runs: int, fan_in: int, fan_out: int, init: str, std: float, generator: torch.Generator | None,
+            scale_fan_in: int | None = None) -> Tensor:
+    scale_in = scale_fan_in or fan_in
+    if init == "kaiming":
+        return torch.randn(runs, fan_in, fan_out, generator=generator) * math.sqrt(2.0 / scale_in)
+    if init == "torch":
+        return (torch.rand(runs, fan_in, fan_out, generator=generator) * 2 - 1) / math.sqrt(scale_in)
+    if init == "normal":
+        return torch.randn(runs, fan_in, fan_out, generator=generator) * std
+    return torch.zeros(runs, fan_in, fan_out)
+
+
+class BatchedLinear(nn.Module):
+    """An affine layer per run over a batch: ``y[r] = x[r] @ weight[r] + bias[r]`` for ``x [R, B, in]``.
+
+    Args:
+        runs: R.
+        in_features, out_features: layer sizes.
+        init: initial weights (see :data:`INITS`); biases start at 0.
+        std: the standard deviation of ``init="normal"``.
+        bias: learn a bias (starts at 0).
+        fan_in: the fan-in that scales ``kaiming`` and ``torch`` inits (default ``in_features``; a layer
+            that is one block of a wider one gives the wider one's).
+        generator: source of the initial weights (one independent draw per run).
+
+    >>> BatchedLinear(2, 3, 4)(torch.ones(2, 5, 3)).shape
+    torch.Size([2, 5, 4])
+    """
+
+    def __init__(self, runs: int, in_features: int, out_features: int, *, init: str = "kaiming", std: float = 0.0,
+                 bias: bool = True, fan_in: int | None = None, generator: torch.Generator | None = None):
+        super().__init__()
+        choice("init", init, INITS)
+        self.weight = nn.Parameter(_weight(runs, in_features, out_features, init, std, generator, fan_in))
+        self.bias = nn.Parameter(torch.zeros(runs, out_features)) if bias else None
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.bias is None:
+            return torch.bmm(x, self.weight)
+        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
+
+
+def _check_sizes(key: str, sizes: Sequence[int]) -> list[int]:
+    sizes = list(sizes)
+    for i, h in enumerate(sizes):
+        integer(f"{key}[{i}]", h, ge=1)
+    return sizes
+
+
+class MultiPassQ(nn.Module):
+    """Q(s, k, x_k) of every discrete action k, evaluated in K passes (Bester, James & Konidaris 2019).
+
+    P-DQN's Q-network (Xiong et al. 2018) takes the state and *all* actions' parameters, so the
+    value of action k also depends on the parameters of the others. MP-DQN (``agents/pdqn_multipass.py``)
+    runs the network K times: pass k sees the state and x_k only, the other parameters zeroed, and
+    the k-th output of pass k is Q(s, k, x_k). Here the K passes share the state's part of the first
+    layer (``s W_s`` is computed once) and the output layer computes only output k of pass k; the
+    numbers are those of K separate evaluations of the same network.
+
+    Args:
+        runs: R.
+        obs_dim: S.
+        param_sizes: the number of parameters of each action (P_1 ... P_K); their sum is the width of x.
+        hidden: hidden layer sizes (MP-DQN's Platform: ``(128,)``).
+        activation: ``relu`` (MP-DQN), ``leaky_relu`` or ``tanh``.
+        generator: source of the initial weights (hidden layers Kaiming-normal, output ``nn.Linear``-like).
+
+    >>> q = MultiPassQ(2, obs_dim=9, param_sizes=[1, 1, 1])
+    >>> q(torch.zeros(2, 5, 9), torch.zeros(2, 5, 3)).shape
+    torch.Size([2, 5, 3])
+    """
+
+    pass_mask: Tensor
+
+    def __init__(self, runs: int, obs_dim: int, param_sizes: Sequence[int], *, hidden: Sequence[int] = (128,),
+                 activation: str = "relu", generator: torch.Generator | None = None):
+        super().__init__()
+        integer("runs", runs, ge=1)
+        integer("obs_dim", obs_dim, ge=1)
+        sizes = _check_sizes("param_sizes", param_sizes)
+        if not sizes:
+            raise ConfigError("param_sizes must name at least one action, got []")
+        hidden = _check_sizes("hidden", hidden)
+        if not hidden:
+            raise ConfigError("hidden must have at least one layer for MultiPassQ, got []")
+        self.activation = choice("activation", activation, tuple(ACTIVATIONS))
+        self._act = ACTIVATIONS[activation]
+        self.obs_dim, self.param_sizes, self.num_actions = obs_dim, sizes, len(sizes)
+        width = sum(sizes)
+        # the first layer on [s, x] as two blocks, so the K passes share s W_s (initialised as one layer)
+        self.state_in = BatchedLinear(runs, obs_dim, hidden[0], init="kaiming", fan_in=obs_dim + width,
+                                      generator=generator)
+        self.param_in = BatchedLinear(runs, width, hidden[0], init="kaiming", fan_in=obs_dim + width, bias=False,
+                                      generator=generator)
+        self.hidden = nn.ModuleList(BatchedLinear(runs, a, b, init="kaiming", generator=generator)
+                                    for a, b in zip(hidden[:-1], hidden[1:]))
+        self.out = BatchedLinear(runs, hidden[-1], len(sizes), init="torch", generator=generator)
+        owner = torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes))
+        #: ``[K, sum P]``: 1 where parameter j belongs to action k (the inputs pass k keeps)
+        self.register_buffer("pass_mask", (owner.unsqueeze(0) == torch.arange(len(sizes)).unsqueeze(1)).float())
+
+    def _trunk(self, h: Tensor) -> Tensor:
+        """The hidden layers after the first pre-activation ``h [R, N, H]``."""
+        h = self._act(h)
+        for layer in self.hidden:
+            h = self._act(layer(h))
+        return h
+
+    def forward(self, obs: Tensor, params: Tensor) -> Tensor:
+        """``[R, B, K]`` values; ``obs [R, B, S]``, ``params [R, B, sum P]`` (all actions' parameters)."""
+        runs, batch = obs.shape[:2]
+        k = self.num_actions
+        base = self.state_in(obs)  # [R, B, H]
+        passes = (params.unsqueeze(2) * self.pass_mask).reshape(runs, batch * k, -1)  # pass k keeps x_k
+        h = (base.unsqueeze(2) + self.param_in(passes).view(runs, batch, k, -1)).view(runs, batch * k, -1)
+        h = self._trunk(h).view(runs, batch, k, -1)
+        # output k of pass k only: q[r, b, k] = h[r, b, k] . w_out[r, :, k] + bias[r, k]
+        bias = self.out.bias
+        assert bias is not None  # the output layer is built with a bias
+        return torch.einsum("rbkh,rhk->rbk", h, self.out.weight) + bias.unsqueeze(1)
+
+    def chosen(self, obs: Tensor, params: Tensor, action: Tensor) -> Tensor:
+        """``[R, B]`` Q(s, a, x_a) of one action per sample (``action [R, B]``): only pass a is run.
+
+        The values of ``forward(obs, params).gather(-1, action)`` (up to rounding), at 1/K of the cost.
+        """
+        x = params * self.pass_mask[action]
+        h = self._trunk(self.state_in(obs) + self.param_in(x))
+        return self.out(h).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+    def full_pass(self, obs: Tensor, params: Tensor) -> Tensor:
+        """One ordinary pass of the same network on ``[s, x]`` (all K outputs, ``[R, B, K]``): P-DQN's Q."""
+        return self.out(self._trunk(self.state_in(obs) + self.param_in(params)))
+
+
+class ParamActor(nn.Module):
+    """The parameters x(s) of every action, ``[R, B, sum P]`` (P-DQN's action-parameter network).
+
+    As MP-DQN's ``ParamActor`` (``agents/pdqn.py``): an MLP (Kaiming-normal hidden layers) whose
+    output layer starts near zero (weights N(0, ``out_std``^2), bias 0), plus a fixed linear
+    *passthrough* from the state, ``x(s) = MLP(s) + s W_p + b_p``. The passthrough is a buffer, not
+    a parameter: it starts at zero (learning from scratch) or at hand-crafted weights
+    (:meth:`set_passthrough`, MP-DQN's ``initialise_params``), and the MLP learns the rest. The
+    output is not squashed; inverting gradients keep it within the bounds.
+
+    Args:
+        runs: R.
+        obs_dim: S.
+        width: sum of the parameter sizes of all actions.
+        hidden: hidden layer sizes (MP-DQN's Platform: ``(128,)``).
+        activation: see :data:`ACTIVATIONS`.
+        out_std: standard deviation of the output layer's initial weights (MP-DQN: 1e-4).
+        generator: source of the initial weights.
+
+    >>> ParamActor(2, 9, 3)(torch.zeros(2, 5, 9)).shape
+    torch.Size([2, 5, 3])
+    """
+
+    pass_weight: Tensor
+    pass_bias: Tensor
+
+    def __init__(self, runs: int, obs_dim: int, width: int, *, hidden: Sequence[int] = (128,),
+                 activation: str = "relu", out_std: float = 1e-4, generator: torch.Generator | None = None):
+        super().__init__()
+        integer("runs", runs, ge=1)
+        integer("obs_dim", obs_dim, ge=1)
+        integer("width", width, ge=1)
+        hidden = _check_sizes("hidden", hidden)
+        number("out_std", out_std, ge=0)
+        self.activation = choice("activation", activation, tuple(ACTIVATIONS))
+        self._act = ACTIVATIONS[activation]
+        dims = [obs_dim, *hidden]
+        self.hidden = nn.ModuleList(BatchedLinear(runs, a, b, init="kaiming", generator=generator)
+                                    for a, b in zip(dims[:-1], dims[1:]))
+        self.out = BatchedLinear(runs, dims[-1], width, init="normal" if out_std > 0 else "zeros", std=out_std,
+                                 generator=generator)
+        self.register_buffer("pass_weight", torch.zeros(runs, obs_dim, width))
+        self.register_buffer("pass_bias", torch.zeros(runs, width))
+
+    @torch.no_grad()
+    def set_passthrough(self, weight: Tensor, bias: Tensor) -> None:
+        """Set the fixed passthrough ``x += s W + b`` (``weight [S, width]`` or ``[R, S, width]``, ``bias [width]`` or
+        ``[R, width]``), for example a hand-crafted initial policy."""
+        self.pass_weight.copy_(torch.as_tensor(weight, dtype=torch.float32).expand_as(self.pass_weight))
+        self.pass_bias.copy_(torch.as_tensor(bias, dtype=torch.float32).expand_as(self.pass_bias))
+
+    def forward(self, obs: Tensor) -> Tensor:
+        h = obs
+        for layer in self.hidden:
+            h = self._act(layer(h))
+        return self.out(h) + torch.baddbmm(self.pass_bias.unsqueeze(1), obs, self.pass_weight)
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """``target <- (1 - tau) target + tau source``, every parameter (MP-DQN's ``soft_update_target_network``).
+
+    ``tau = 1`` is a hard copy. Buffers (a fixed passthrough) are copied as they are.
+
+    >>> a, b = BatchedLinear(1, 1, 1, init="zeros"), BatchedLinear(1, 1, 1, init="zeros")
+    >>> _ = b.weight.data.fill_(1.0); polyak_update(a, b, 0.1); a.weight.item()
+    0.10000000149011612
+    """
+    number("tau", tau, ge=0, le=1)
+    tgt: list[Tensor] = list(target.parameters())
+    src: list[Tensor] = list(source.parameters())
+    if tau == 1.0:
+        torch._foreach_copy_(tgt, src)
+    else:
+        torch._foreach_lerp_(tgt, src, tau)
+    for t, s in zip(target.buffers(), source.buffers()):
+        t.copy_(s)
+
+
+def per_run_norm(tensors: Sequence[Tensor]) -> Tensor:
+    """``[R]`` Euclidean norm of every run's slice of a list of ``[R, ...]`` tensors taken together."""
+    return torch.stack([t.reshape(t.shape[0], -1).pow(2).sum(1) for t in tensors]).sum(0).sqrt()
+
+
+def clip_per_run_(grads: Sequence[Tensor], max_norm: float) -> Tensor:
+    """Scale every run's gradients (in place) so that their joint norm is at most ``max_norm``; returns the norms.
+
+    ``torch.nn.utils.clip_grad_norm_`` per run: the norm of run r is over run r's slices of all
+    tensors, so one run's large gradient never shrinks another's step. ``max_norm <= 0`` only
+    measures.
+    """
+    norms = per_run_norm(grads)
+    if max_norm > 0:
+        scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+        torch._foreach_mul_(list(grads), [scale.view(-1, *([1] * (g.ndim - 1))) for g in grads])
+    return norms

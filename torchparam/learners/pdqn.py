@@ -1,0 +1,360 @@
+"""The multi-pass P-DQN learner on a run axis: Q(s, k, x_k), an actor x(s), replay, target networks, Adam."""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from torchparam.checks import choice, integer, number
+from torchparam.errors import ConfigError
+from torchparam.learners.exploration import EpsilonOU
+from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, polyak_update
+from torchparam.learners.replay import RunReplay, Transition
+from torchparam.learners.targets import bootstrapped_target, cacla_direction, invert_gradients, mixed_target
+from torchparam.spaces import ParamAction, ParamActionSpace
+
+ACTOR_RULES = ("pdqn", "cacla")
+OPTIMIZERS = ("adam", "sgd")
+TARGET_UPDATES = ("polyak", "hard")
+
+
+class PDQNLearner(nn.Module):
+    """Multi-pass P-DQN (Bester, James & Konidaris 2019, "Multi-Pass Q-Networks for Deep Reinforcement
+    Learning with Parameterised Action Spaces"; P-DQN: Xiong et al. 2018) for R independent runs at once.
+
+    Every network, buffer, optimiser state and random draw carries the run axis: R seeds learn in
+    lockstep in one process and never share a weight. The parts:
+
+    - **Q-head** :class:`~torchparam.learners.networks.MultiPassQ`: Q(s, k, x_k), K passes, pass k sees
+      only x_k (``multipass=False``: P-DQN's single pass on all parameters);
+    - **actor** :class:`~torchparam.learners.networks.ParamActor`: x(s) for all actions; trained to ascend
+      ``sum_k Q(s, k, x(s))`` with MP-DQN's inverting gradients for the bounds (``actor_rule="pdqn"``),
+      or toward executed parameters whose target beat Q(s, k, x_k(s)), scaled by that advantage
+      (``actor_rule="cacla"``);
+    - **replay** :class:`~torchparam.learners.replay.RunReplay` (``[R, capacity, ...]``), **targets**
+      ``r + gamma^m max_k Q'(s_m, k, x'(s_m))`` over n-step windows, mixed with the Monte-Carlo return
+      by ``beta`` (MP-DQN's ``pdqn_nstep``);
+    - **target networks** for the Q-head and the actor, Polyak-averaged (``tau_q``, ``tau_actor``) or
+      copied every ``target_period`` updates;
+    - **exploration** :class:`~torchparam.learners.exploration.EpsilonOU`.
+
+    Updates: each loss is the sum over runs of every run's own mean loss, differentiated with
+    ``torch.autograd.grad``; the gradients are clipped per run (``clip_grad``, the norm of each run's
+    slice) and handed to one ``torch.optim`` optimiser per network. One optimiser over the batched
+    ``[R, ...]`` parameters is R independent optimisers, because Adam's and SGD's updates are
+    elementwise (their moments are per entry, and every entry belongs to one run); the shared step
+    count is the same for all runs anyway, since they update in lockstep.
+
+    Defaults are MP-DQN's Platform settings (``run_platform_pdqn.py``): gamma 0.9, batch 128, replay
+    10,000, learning from 500 transitions, one update per step, Adam at 1e-3 (Q) and 1e-4 (actor),
+    tau 0.1 (Q) and 0.001 (actor), gradient clipping at 10, inverting gradients, hidden layers (128,)
+    of ReLU, the actor's output layer initialised N(0, 1e-4^2), observations scaled to [-1, 1],
+    epsilon 1 -> 0.01 over 1,000 episodes, OU sigma 1e-4.
+
+    Args:
+        runs: R.
+        obs_dim: S.
+        space: the action space (K actions, bounds ``[K, P]``; MP-DQN scales every parameter to [-1, 1]).
+        param_sizes: how many of the P slots each action uses (default: all P); the all-actions
+            parameter vector x has ``sum(param_sizes)`` entries.
+        hidden, actor_hidden: hidden layers of the Q-head and of the actor.
+        activation: of both networks.
+        multipass: MP-DQN's multi-pass Q (else P-DQN's single pass).
+        gamma: discount.
+        batch_size: transitions per run per update.
+        replay_capacity: transitions kept per run.
+        learning_starts: transitions stored before the first update (at least ``batch_size`` are needed).
+        updates_per_step: updates per :meth:`update` call.
+        n_step: n of the n-step targets (1: one-step).
+        beta: weight of the Monte-Carlo return in the target (0: bootstrapped only).
+        lr_q, lr_actor: learning rates.
+        optimizer: ``adam`` or ``sgd``.
+        loss: ``mse`` (MP-DQN) or ``huber``.
+        target_update: ``polyak`` (``tau_q``, ``tau_actor``) or ``hard`` (copies every ``target_period`` updates).
+        clip_grad: per-run gradient norm bound (0: none).
+        actor_rule: ``pdqn`` or ``cacla``.
+        inverting_gradients: scale the actor's ascent directions by the distance to the bound they
+            move toward (else they are used as they are).
+        obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).
+        epsilon_initial, epsilon_final, epsilon_episodes, ou_theta, ou_sigma, random_params: see
+            :class:`~torchparam.learners.exploration.EpsilonOU`.
+        generator: source of the initial weights.
+
+    >>> space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    >>> agent = PDQNLearner(2, 9, space, hidden=(16,), actor_hidden=(16,))
+    >>> act = agent.act(torch.zeros(2, 9), torch.Generator().manual_seed(0))
+    >>> act.action.shape, act.param.shape
+    (torch.Size([2]), torch.Size([2, 1]))
+    """
+
+    owner: Tensor
+    slot_index: Tensor
+    slot_used: Tensor
+    param_low: Tensor
+    param_high: Tensor
+    pad_value: Tensor
+    last_params: Tensor
+    obs_scale: Tensor | None
+    obs_shift: Tensor | None
+
+    def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, param_sizes: Sequence[int] | None = None,
+                 hidden: Sequence[int] = (128,), actor_hidden: Sequence[int] = (128,), activation: str = "relu",
+                 multipass: bool = True, gamma: float = 0.9, batch_size: int = 128, replay_capacity: int = 10_000,
+                 learning_starts: int = 500, updates_per_step: int = 1, n_step: int = 1, beta: float = 0.0,
+                 lr_q: float = 1e-3, lr_actor: float = 1e-4, optimizer: Literal["adam", "sgd"] = "adam",
+                 loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
+                 tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
+                 actor_rule: Literal["pdqn", "cacla"] = "pdqn", inverting_gradients: bool = True,
+                 obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
+                 epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
+                 ou_sigma: float = 1e-4, random_params: bool = False, generator: torch.Generator | None = None):
+        super().__init__()
+        self.runs = integer("runs", runs, ge=1)
+        integer("obs_dim", obs_dim, ge=1)
+        if not isinstance(space, ParamActionSpace) or space.grid is not None:
+            raise ConfigError(f"PDQNLearner needs a continuous ParamActionSpace (no grid), got {space!r}")
+        k, p = space.num_actions, space.num_params
+        sizes = [p] * k if param_sizes is None else [integer(f"param_sizes[{i}]", s, ge=0, le=p)
+                                                     for i, s in enumerate(param_sizes)]
+        if len(sizes) != k or sum(sizes) == 0:
+            raise ConfigError(f"param_sizes must give {k} sizes (one per action) with a positive sum, got {sizes}")
+        self.space, self.param_sizes, self.num_actions = space, sizes, k
+        self.gamma = number("gamma", gamma, ge=0, le=1)
+        self.batch_size = integer("batch_size", batch_size, ge=1)
+        self.learning_starts = max(integer("learning_starts", learning_starts, ge=0), self.batch_size)
+        self.updates_per_step = integer("updates_per_step", updates_per_step, ge=0)
+        self.beta = number("beta", beta, ge=0, le=1)
+        self.loss = choice("loss", loss, ("mse", "huber"))
+        self.target_update = choice("target_update", target_update, TARGET_UPDATES)
+        self.tau_q = number("tau_q", tau_q, gt=0, le=1)
+        self.tau_actor = number("tau_actor", tau_actor, gt=0, le=1)
+        self.target_period = integer("target_period", target_period, ge=1)
+        self.clip_grad = number("clip_grad", clip_grad, ge=0)
+        self.actor_rule = choice("actor_rule", actor_rule, ACTOR_RULES)
+        self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
+
+        # the all-actions parameter vector: action k owns slots offset_k .. offset_k + size_k
+        width = sum(sizes)
+        offsets = [sum(sizes[:i]) for i in range(k)]
+        owner = torch.zeros(k, width)
+        slot_index = torch.zeros(k, p, dtype=torch.long)  # env slot j of action k <- vector entry
+        slot_used = torch.zeros(k, p, dtype=torch.bool)
+        low, high = torch.zeros(width), torch.zeros(width)
+        for a in range(k):
+            for j in range(sizes[a]):
+                owner[a, offsets[a] + j] = 1.0
+                slot_index[a, j], slot_used[a, j] = offsets[a] + j, True
+                low[offsets[a] + j], high[offsets[a] + j] = space.low[a, j], space.high[a, j]
+        self.register_buffer("owner", owner)
+        self.register_buffer("slot_index", slot_index)
+        self.register_buffer("slot_used", slot_used)
+        self.register_buffer("param_low", low)
+        self.register_buffer("param_high", high)
+        self.register_buffer("pad_value", ((space.low + space.high) / 2).float())
+        if (obs_low is None) != (obs_high is None):
+            raise ConfigError("obs_low and obs_high must be given together")
+        if obs_low is not None:
+            lo = torch.as_tensor(obs_low, dtype=torch.float32).reshape(obs_dim)
+            hi = torch.as_tensor(obs_high, dtype=torch.float32).reshape(obs_dim)
+            if not bool(torch.isfinite(lo).all() & torch.isfinite(hi).all() & (hi > lo).all()):
+                raise ConfigError(f"obs_low < obs_high must be finite, got {lo.tolist()} and {hi.tolist()}")
+            self.register_buffer("obs_scale", 2.0 / (hi - lo))
+            self.register_buffer("obs_shift", -1.0 - lo * 2.0 / (hi - lo))
+        else:
+            self.obs_scale = self.obs_shift = None
+
+        self.q = MultiPassQ(runs, obs_dim, sizes, hidden=hidden, activation=activation, generator=generator)
+        self.actor = ParamActor(runs, obs_dim, width, hidden=actor_hidden, activation=activation, generator=generator)
+        self.q_target, self.actor_target = copy.deepcopy(self.q), copy.deepcopy(self.actor)
+        for p_ in (*self.q_target.parameters(), *self.actor_target.parameters()):
+            p_.requires_grad_(False)
+        opt = choice("optimizer", optimizer, OPTIMIZERS)
+        lr_q, lr_actor = number("lr_q", lr_q, gt=0), number("lr_actor", lr_actor, gt=0)
+        make = ((lambda ps, lr: torch.optim.Adam(ps, lr=lr, foreach=True)) if opt == "adam"
+                else (lambda ps, lr: torch.optim.SGD(ps, lr=lr, foreach=True)))
+        self.q_optimizer = make(list(self.q.parameters()), lr_q)
+        self.actor_optimizer = make(list(self.actor.parameters()), lr_actor)
+        self.replay = RunReplay(runs, replay_capacity, obs_dim=obs_dim, param_width=width, gamma=self.gamma,
+                                n_step=n_step)
+        self.explorer = EpsilonOU(runs, k, width, low, high, epsilon_initial=epsilon_initial,
+                                  epsilon_final=epsilon_final, epsilon_episodes=epsilon_episodes, ou_theta=ou_theta,
+                                  ou_sigma=ou_sigma, random_params=random_params)
+        self.register_buffer("last_params", torch.zeros(runs, width))
+        self.updates = 0
+        self.stats: dict[str, Tensor] = {}
+
+    # ----------------------------------------------------------------------------------------- acting
+    def scale_obs(self, obs: Tensor) -> Tensor:
+        """Observations mapped to [-1, 1] (MP-DQN's ``ScaledStateWrapper``), or as they are."""
+        if self.obs_scale is None or self.obs_shift is None:
+            return obs
+        return obs * self.obs_scale + self.obs_shift
+
+    def q_values(self, net: MultiPassQ, obs: Tensor, params: Tensor) -> Tensor:
+        """``[R, B, K]`` Q(s, k, x_k) of the multi-pass (or single-pass) head ``net``."""
+        return net(obs, params) if self.multipass else net.full_pass(obs, params)
+
+    def env_params(self, action: Tensor, params: Tensor) -> Tensor:
+        """The ``[R, P]`` parameters of the chosen actions from the all-actions vector ``[R, W]``, clipped."""
+        chosen = params.gather(1, self.slot_index[action])
+        chosen = torch.where(self.slot_used[action], chosen, self.pad_value[action])
+        return self.space.to(params.device).clip(action, chosen)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, generator: torch.Generator | None = None, explore: bool = True) -> ParamAction:
+        """The action of every run for ``obs [R, S]``: epsilon-greedy + OU noise, or greedy (``explore=False``).
+
+        Greedy: ``argmax_k Q(s, k, x_k(s))`` with the actor's parameters, clipped into the bounds.
+        """
+        s = self.scale_obs(obs).unsqueeze(1)
+        params = self.actor(s)  # [R, 1, W]
+        q = self.q_values(self.q, s, params)[:, 0]
+        params = params[:, 0]
+        if explore:
+            action, params = self.explorer(q, params, self.owner, generator)
+        else:
+            action = q.argmax(dim=1)
+        params = torch.minimum(torch.maximum(params, self.param_low), self.param_high)
+        self.last_params.copy_(params)
+        return ParamAction(action, self.env_params(action, params))
+
+    # -------------------------------------------------------------------------------------- learning
+    @torch.no_grad()
+    def observe(self, t: Transition) -> None:
+        """Store one transition of every run (``params`` either ``[R, P]`` as acted or ``[R, W]``).
+
+        With ``[R, P]`` parameters, the chosen action's slots of the vector come from them and the
+        other actions' from the last :meth:`act`. Episodes that ended advance the epsilon schedule.
+        """
+        params, width = t.params, self.last_params.shape[1]
+        if params.ndim != 2 or params.shape[1] not in (self.space.num_params, width):
+            raise ConfigError(f"transition params must be [R, {self.space.num_params}] (as acted) or [R, {width}] "
+                              f"(all actions), got {list(params.shape)}")
+        if params.shape[1] == self.space.num_params:
+            full = self.last_params.clone()
+            index = self.slot_index[t.action]
+            full.scatter_(1, index, torch.where(self.slot_used[t.action], params, full.gather(1, index)))
+            params = full
+        self.replay.add(Transition(self.scale_obs(t.obs), t.action, params, t.reward, self.scale_obs(t.next_obs),
+                                   t.terminated, t.truncated))
+        self.explorer.end_episodes(t.terminated | t.truncated)
+
+    def ready(self) -> bool:
+        """Whether enough transitions are stored to update (``learning_starts``)."""
+        return len(self.replay) >= self.learning_starts
+
+    def update(self, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """``updates_per_step`` minibatch updates of every run (none before ``learning_starts``).
+
+        Returns:
+            ``[R]`` diagnostics of the last update (``q_loss``, ``q_grad_norm``, ``actor_grad_norm``), or {}.
+        """
+        if not self.ready():
+            return {}
+        for _ in range(self.updates_per_step):
+            self._update_once(generator)
+        return self.stats
+
+    def _update_once(self, generator: torch.Generator | None) -> None:
+        b = self.replay.sample(self.batch_size, generator)
+        # ---- the Q-head: regress Q(s, k, x_k) on the (mixed) target
+        with torch.no_grad():
+            next_q = self.q_values(self.q_target, b.next_obs, self.actor_target(b.next_obs)).amax(-1)
+            target = bootstrapped_target(b.reward, b.discount, next_q)
+            if self.beta > 0:
+                target = mixed_target(b.mc_return, target, self.beta, b.mc_valid)
+        q_params = list(self.q.parameters())
+        with torch.enable_grad():
+            if self.multipass:  # only pass a of the executed action a
+                q_sa = self.q.chosen(b.obs, b.params, b.action)
+            else:
+                q_sa = self.q.full_pass(b.obs, b.params).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
+            if self.loss == "mse":
+                per_run = (q_sa - target).pow(2).mean(1)
+            else:
+                per_run = nn.functional.huber_loss(q_sa, target, reduction="none").mean(1)
+            grads = torch.autograd.grad(per_run.sum(), q_params)
+        q_norm = clip_per_run_(grads, self.clip_grad)
+        for p, g in zip(q_params, grads):
+            p.grad = g
+        self.q_optimizer.step()
+        # ---- the actor
+        a_params = list(self.actor.parameters())
+        with torch.enable_grad():
+            x = self.actor(b.obs)  # [R, B, W]
+            if self.actor_rule == "pdqn":
+                x_in = x.detach().requires_grad_(True)
+                value = self.q_values(self.q, b.obs, x_in).sum(-1).mean(1)  # [R]: mean_b sum_k Q(s, k, x_k(s))
+                (ascent,) = torch.autograd.grad(value.sum(), x_in)
+                if self.inverting_gradients:
+                    ascent = invert_gradients(ascent, x.detach(), self.param_low, self.param_high)
+            else:
+                with torch.no_grad():
+                    own = self.q_values(self.q, b.obs, x.detach()).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
+                    mask = self.owner[b.action]  # [R, B, W]: the executed action's slots
+                    ascent = cacla_direction(b.params * mask, x.detach() * mask, target - own) / self.batch_size
+            grads = torch.autograd.grad(x, a_params, grad_outputs=-ascent)
+        a_norm = clip_per_run_(grads, self.clip_grad)
+        for p, g in zip(a_params, grads):
+            p.grad = g
+        self.actor_optimizer.step()
+        # ---- target networks
+        self.updates += 1
+        if self.target_update == "polyak":
+            polyak_update(self.q_target, self.q, self.tau_q)
+            polyak_update(self.actor_target, self.actor, self.tau_actor)
+        elif self.updates % self.target_period == 0:
+            polyak_update(self.q_target, self.q, 1.0)
+            polyak_update(self.actor_target, self.actor, 1.0)
+        self.stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
+
+    @torch.no_grad()
+    def set_initial_params(self, params: Tensor) -> None:
+        """Start the actor at state-independent parameters ``[W]`` (MP-DQN's hand-crafted ``initialise_params``).
+
+        The fixed passthrough gets weight 0 and bias ``params``; the target actor follows.
+        """
+        width = self.last_params.shape[1]
+        params = torch.as_tensor(params, dtype=torch.float32).reshape(width)
+        self.actor.set_passthrough(torch.zeros_like(self.actor.pass_weight), params)
+        polyak_update(self.actor_target, self.actor, 1.0)
+
+
+@torch.no_grad()
+def evaluate_greedy(learner: PDQNLearner, env, episodes: int, generator: torch.Generator | None = None,
+                    max_steps: int = 1_000_000) -> Tensor:
+    """Returns of the first ``episodes`` greedy episodes of every run, ``[R, episodes]`` (NaN if unfinished).
+
+    Run r of ``env`` (a separate :class:`~torchparam.envs.base.TensorEnv`, reset here) is played by
+    run r of the learner with :meth:`PDQNLearner.act` ``(explore=False)``: argmax Q with x(s), no noise.
+    The learner's weights are not changed.
+    """
+    integer("episodes", episodes, ge=1)
+    if env.runs != learner.runs:
+        raise ConfigError(f"the learner has {learner.runs} runs but the evaluation environment {env.runs}")
+    obs = env.reset(generator)
+    runs = env.runs
+    returns = torch.full((runs, episodes), math.nan, dtype=torch.float64)
+    running = torch.zeros(runs, dtype=torch.float64)
+    done = torch.zeros(runs, dtype=torch.long)
+    saved = learner.last_params.clone()
+    for _ in range(max_steps):
+        if bool((done >= episodes).all()):
+            break
+        res = env.step(learner.act(obs, generator, explore=False), generator)
+        running += res.reward.double().cpu()
+        ended = (res.terminated | res.truncated).cpu()
+        finish = ended & (done < episodes)
+        if bool(finish.any()):
+            idx = finish.nonzero().squeeze(1)
+            returns[idx, done[idx]] = running[idx]
+            done[idx] += 1
+        running[ended] = 0.0
+        obs = res.obs
+    learner.last_params.copy_(saved)
+    return returns

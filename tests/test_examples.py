@@ -69,3 +69,24 @@ def test_custom_explorer_counts_actions_and_shrinks_widths():
 def test_custom_explorer_example_runs():
     out = run("examples/custom_explorer.py", "--steps", "200")
     assert re.search(r"mean engagement [\d.]+ over 10 runs", out)
+
+
+def test_custom_explorer_runs_and_sweeps_from_the_command_line_on_hydras_search_path(tmp_path):
+    """docs/EXTENDING.md: a YAML file on the search path; its HPARAMS make it sweepable, its stats reach TensorBoard."""
+    import json
+
+    import numpy as np
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run("-m", "torchparam.run", "hydra.searchpath=[file://examples/conf]", "explorer=count_bonus", "runs=2",
+        "steps=60", "+sweep.explorer.c=[0,1]", "figure=false", f"hydra.run.dir={tmp_path}")
+    d = np.load(tmp_path / "metrics.npz")
+    assert d["sweep_explorer.c"].tolist() == [0.0, 0.0, 1.0, 1.0] and "count_bonus_count_max" in d
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "ok"
+    acc = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert "count_bonus/count_max" in acc.Tags()["scalars"]  # not count/bonus_count_max
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "hydra.searchpath=[file://examples/conf]",
+                          "explorer=count_bonus", "+sweep.explorer.counts=[1]", f"hydra.run.dir={tmp_path / 'x'}"],
+                         cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "sweep.explorer.counts: not a per-run hyper-parameter" in res.stderr

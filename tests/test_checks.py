@@ -45,7 +45,10 @@ R, K = 7, 3  # R differs from K and from the state counts, so [R] buffers are to
     (Number(ge=0, le=1), [0, 0.5, 1], [-0.1, 1.1], "a finite number in [0, 1]"),
     (Number(gt=0, lt=1), [0.5], [0, 1], "a finite number in (0, 1)"),
     (Number(), [-1e300, 0, 1e300], [], "a finite number"),
-    (Number(integer=True, ge=1), [1, 2, 3.0], [0, 2.5, -1], "an integer >= 1"),
+    (Number(integer=True, ge=1), [1, 2, 3.0], [0, 2.5, -1], "a positive integer"),
+    (Number(integer=True, ge=0), [0, 2], [-1, 0.5], "an integer >= 0"),
+    (Number(integer=True, ge=2, le=8), [2, 8], [1, 9], "an integer in [2, 8]"),
+    (Number(integer=True, ge=0, lt=2**64), [0, 2**53], [-1, 2**64], "an integer in [0, 18446744073709551616)"),
     (Number(gt=0, finite=False), [1e-9, math.inf], [0, -math.inf], "a number > 0"),
 ])
 def test_number_accepts_within_bounds_and_refuses_outside(check, inside, outside, expected):
@@ -103,7 +106,7 @@ def test_register_hparams_checks_and_registers_float_run_buffers():
     assert set(dict(toy.named_buffers())) == {"rate", "hold"} and hparams_of(toy) is _Toy.HPARAMS
     with pytest.raises(ConfigError, match=r"^explorer.rate must be a finite number >= 0, got -1$"):
         register_hparams(_Toy(), 4, "explorer", rate=-1)
-    with pytest.raises(ConfigError, match=r"^agent.hold must be an integer >= 1, got 0.5$"):
+    with pytest.raises(ConfigError, match=r"^agent.hold must be a positive integer, got 0.5$"):
         register_hparams(_Toy(), 4, "agent", hold=0.5)
     with pytest.raises(TypeError, match="_Toy.HPARAMS declares no 'speed'"):
         register_hparams(_Toy(), 4, "explorer", speed=1.0)
@@ -116,7 +119,7 @@ def test_check_buffer_names_the_first_bad_run():
         (torch.tensor([1.0, 0.0, -1.0]), Number(gt=0), "a finite number > 0, got 0.0 in run 1"),
         (torch.tensor([1.0, 1.0, math.nan]), Number(), "a finite number, got nan in run 2"),
         (torch.tensor([math.inf]), Number(ge=0), "a finite number >= 0, got inf in run 0"),
-        (torch.tensor([1.0, 2.5]), Number(integer=True, ge=1), "an integer >= 1, got 2.5 in run 1"),
+        (torch.tensor([1.0, 2.5]), Number(integer=True, ge=1), "a positive integer, got 2.5 in run 1"),
         (torch.tensor([0.5, 1.5]), Number(ge=0, le=1), r"a finite number in \[0, 1\], got 1.5 in run 1"),
         (torch.tensor([0.5, 1.0]), Number(lt=1), "a finite number < 1, got 1.0 in run 1"),
     ]

@@ -179,15 +179,15 @@ def test_seeds_reproduce_and_differ():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"vectorization": "gpu"}, "env.vectorization must be one of ['sync', 'async'], got 'gpu'"),
-    ({"max_episode_steps": 0}, "env.max_episode_steps must be an integer >= 1 or null, got 0"),
-    ({"max_episode_steps": 2.5}, "env.max_episode_steps must be an integer >= 1 or null, got 2.5"),
-    ({"max_episode_steps": True}, "env.max_episode_steps must be an integer >= 1 or null, got True"),
-    ({"seed": 1.5}, "env.seed must be an integer >= 0 or null, got 1.5"),
-    ({"seed": -1}, "env.seed must be an integer >= 0 or null, got -1"),
+    ({"max_episode_steps": 0}, "env.max_episode_steps must be null or a positive integer, got 0"),
+    ({"max_episode_steps": 2.5}, "env.max_episode_steps must be null or a positive integer, got 2.5"),
+    ({"max_episode_steps": True}, "env.max_episode_steps must be null or a positive integer, got True"),
+    ({"seed": 1.5}, "env.seed must be null or an integer >= 0, got 1.5"),
+    ({"seed": -1}, "env.seed must be null or an integer >= 0, got -1"),
     ({"rescale": "yes"}, "env.rescale must be true or false, got 'yes'"),
     ({"id": ""}, "env.id must be a Gymnasium environment id (a non-empty string), got ''"),
     ({"id": 3}, "env.id must be a Gymnasium environment id (a non-empty string), got 3"),
-    ({"make_kwargs": [1, 2]}, "env.make_kwargs must be a mapping of keyword arguments or null, got [1, 2]"),
+    ({"make_kwargs": [1, 2]}, "env.make_kwargs must be null or a mapping of keyword arguments, got [1, 2]"),
     ({"id": "NoSuchEnv-v9"}, "env.id must be a registered Gymnasium environment id, got 'NoSuchEnv-v9'"),
 ])
 def test_bad_options_raise_naming_the_key(kwargs, message):

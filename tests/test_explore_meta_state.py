@@ -125,7 +125,7 @@ def test_state_dict_round_trip_keeps_memories_and_table():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"states": 0}, "explorer.states must be an integer >= 1, got 0"),
+    ({"states": 0}, "explorer.states must be a positive integer, got 0"),
     ({"state_id": "pca"}, "explorer.state_id must be one of"),
     ({"resolution": 0.0}, "explorer.resolution must be a finite number > 0, got 0.0"),
     ({"reading": "both"}, "explorer.reading must be one of"),

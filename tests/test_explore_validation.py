@@ -110,7 +110,7 @@ def test_sigma_zero_above_sigma_max_is_refused_naming_both():
     ({"alpha_critic": math.nan}, "agent.alpha_critic must be a finite number >= 0, got nan"),
     ({"alpha_actor": -math.inf}, "agent.alpha_actor must be a finite number >= 0, got -inf"),
     ({"theta_init": math.nan}, "agent.theta_init must be a finite number, got nan"),
-    ({"hidden": (8, 0)}, "agent.hidden[1] must be an integer >= 1, got 0"),
+    ({"hidden": (8, 0)}, "agent.hidden[1] must be a positive integer, got 0"),
     ({"activation": "gelu"}, "agent.activation must be one of ['elu', 'relu', 'tanh'], got 'gelu'"),
 ])
 def test_agent_refuses_nan_and_infinite_rates(kwargs, message):

@@ -24,6 +24,13 @@ from torchparam.errors import ConfigError
 
 
 def _fmt(x: float) -> str:
+    """A bound as the messages print it: integral bounds exactly, as integers; others in ``g`` format.
+
+    >>> _fmt(2**64), _fmt(1.0), _fmt(0.5), _fmt(1e-8)
+    ('18446744073709551616', '1', '0.5', '1e-08')
+    """
+    if isinstance(x, int) or (math.isfinite(x) and x.is_integer()):
+        return str(int(x))
     return f"{x:g}"
 
 
@@ -35,6 +42,8 @@ class Number:
     4.0
     >>> Number(gt=0, le=1).expected
     'a finite number in (0, 1]'
+    >>> Number(integer=True, ge=1).expected, Number(integer=True, ge=0).expected
+    ('a positive integer', 'an integer >= 0')
     >>> Number(ge=0)("explorer.beta", -1)
     Traceback (most recent call last):
     ...
@@ -50,6 +59,8 @@ class Number:
 
     @property
     def expected(self) -> str:
+        if self.integer and self.ge == 1 and self.gt is None and self.le is None and self.lt is None:
+            return "a positive integer"
         kind = "an integer" if self.integer else "a finite number" if self.finite else "a number"  # never NaN
         low = (self.ge, "[") if self.ge is not None else (self.gt, "(") if self.gt is not None else None
         high = (self.le, "]") if self.le is not None else (self.lt, ")") if self.lt is not None else None

@@ -7,32 +7,8 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import torch
 from torch import Tensor
 
-from torchparam.checks import Number
 from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
-
-_POSITIVE = Number(integer=True, ge=1)
-
-
-def positive_int(key: str, value: Any) -> int:
-    """``value`` as an int >= 1, or a :class:`ConfigError` in the wording the app's messages keep.
-
-    The accept rule is the shared one (``Number(integer=True, ge=1)``: no bools, no fractions).
-    """
-    try:
-        return _POSITIVE(key, value)
-    except ConfigError:
-        raise ConfigError(f"{key} must be a positive integer, got {value!r}") from None
-
-
-def nullable(check: Number, key: str, value: Any) -> Any:
-    """``None`` as it is, anything else through ``check``; the refusal says that null would do too."""
-    if value is None:
-        return None
-    try:
-        return check(key, value)
-    except ConfigError:
-        raise ConfigError(f"{key} must be {check.expected} or null, got {value!r}") from None
 
 
 def flag(key: str, value: Any) -> bool:

@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from torchparam.checks import choice, integer, number
-from torchparam.envs.base import StepResult, TensorEnv, positive_int
+from torchparam.envs.base import StepResult, TensorEnv
 from torchparam.envs.schedule import Schedule
 from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
@@ -168,13 +168,13 @@ class EngagementTask(TensorEnv):
                  eta_down: float = 0.05, sigma_star: float = 10.0, lam: float = 0.7, switch_period: int = 1000,
                  alternate: Sequence[Any] = ({"action": "a2", "param": -50.0}, {"action": "a6", "param": 50.0}),
                  schedule: Sequence[Any] | None = None, device: str | torch.device = "cpu"):
-        runs = positive_int("runs", runs)
+        runs = integer("runs", runs, ge=1)
         params = choice("env.params", params, PARAM_MODES)
         features = choice("env.features", features, sorted(FEATURES))
         self.dynamics = check_dynamics(e0, e_min, e_max, eta_up, eta_down, sigma_star, reward, lam)
         low = number("env.low", low)
         high = number("env.high", high, gt=low)
-        num_actions = positive_int("env.num_actions", num_actions)
+        num_actions = integer("env.num_actions", num_actions, ge=1)
         grid_points = integer("env.grid_points", grid_points, ge=2, le=MAX_GRID_POINTS)
         alternating = Schedule.alternating(alternate, switch_period, num_actions)  # checked even when unused
         if schedule is None:

@@ -13,8 +13,8 @@ from gymnasium import spaces
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 from torch import Tensor
 
-from torchparam.checks import Number, choice
-from torchparam.envs.base import StepResult, TensorEnv, flag, nullable, positive_int
+from torchparam.checks import Number, choice, integer, optional
+from torchparam.envs.base import StepResult, TensorEnv, flag
 from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -215,16 +215,16 @@ class GymAdapter(TensorEnv):
     def __init__(self, runs: int, *, id: str = "torchparam/Platform-v0", make_kwargs: Mapping[str, Any] | None = None,
                  max_episode_steps: int | None = None, vectorization: str = "sync", seed: int | None = None,
                  rescale: bool = False, device: str | torch.device = "cpu"):
-        runs = positive_int("runs", runs)
+        runs = integer("runs", runs, ge=1)
         vectorization = choice("env.vectorization", vectorization, VECTORIZATIONS)
-        max_episode_steps = nullable(Number(integer=True, ge=1), "env.max_episode_steps", max_episode_steps)
-        seed = nullable(Number(integer=True, ge=0), "env.seed", seed)
+        max_episode_steps = optional(Number(integer=True, ge=1), "env.max_episode_steps", max_episode_steps)
+        seed = optional(Number(integer=True, ge=0), "env.seed", seed)
         rescale = flag("env.rescale", rescale)
         if not isinstance(id, str) or not id.strip():
             raise ConfigError(f"env.id must be a Gymnasium environment id (a non-empty string), got {id!r}")
         if make_kwargs is not None and not (isinstance(make_kwargs, Mapping)
                                             and all(isinstance(k, str) for k in make_kwargs)):
-            raise ConfigError(f"env.make_kwargs must be a mapping of keyword arguments or null, got {make_kwargs!r}")
+            raise ConfigError(f"env.make_kwargs must be null or a mapping of keyword arguments, got {make_kwargs!r}")
         kwargs = dict(make_kwargs or {})
         if max_episode_steps is not None:
             kwargs["max_episode_steps"] = max_episode_steps

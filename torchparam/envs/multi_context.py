@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from torchparam.checks import choice, integer, number
-from torchparam.envs.base import StepResult, TensorEnv, flag, positive_int
+from torchparam.envs.base import StepResult, TensorEnv, flag
 from torchparam.envs.engagement import check_dynamics, engagement_step
 from torchparam.envs.schedule import Schedule
 from torchparam.errors import ConfigError
@@ -93,11 +93,11 @@ class MultiContextEngagement(TensorEnv):
                  e0: float = 5.0, e_min: float = 0.0, e_max: float = 10.0, eta_up: float = 0.1,
                  eta_down: float = 0.05, sigma_star: float = 10.0, lam: float = 0.7,
                  device: str | torch.device = "cpu"):
-        runs = positive_int("runs", runs)
-        contexts = positive_int("env.contexts", contexts)
-        feature_dim = positive_int("env.feature_dim", feature_dim)
-        context_period = positive_int("env.context_period", context_period)
-        num_actions = positive_int("env.num_actions", num_actions)
+        runs = integer("runs", runs, ge=1)
+        contexts = integer("env.contexts", contexts, ge=1)
+        feature_dim = integer("env.feature_dim", feature_dim, ge=1)
+        context_period = integer("env.context_period", context_period, ge=1)
+        num_actions = integer("env.num_actions", num_actions, ge=1)
         observation = choice("env.observation", observation, OBSERVATIONS)
         context_mode = choice("env.context_mode", context_mode, CONTEXT_MODES)
         feature_seed = integer("env.feature_seed", feature_seed)
@@ -108,7 +108,7 @@ class MultiContextEngagement(TensorEnv):
         self.dynamics = check_dynamics(e0, e_min, e_max, eta_up, eta_down, sigma_star, reward, lam)
         low = number("env.low", low)
         high = number("env.high", high, gt=low)
-        switch_period = positive_int("env.switch_period", switch_period)
+        switch_period = integer("env.switch_period", switch_period, ge=1)
         if alternate is None:
             tuples: Sequence[Any] = default_tuples(contexts, num_actions, schedule_seed)
         elif isinstance(alternate, Sequence) and not isinstance(alternate, str) and len(alternate) == contexts:

@@ -11,7 +11,8 @@ import torch
 from gymnasium import spaces
 from torch import Tensor
 
-from torchparam.envs.base import StepResult, TensorEnv, flag, positive_int
+from torchparam.checks import integer
+from torchparam.envs.base import StepResult, TensorEnv, flag
 from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -122,7 +123,7 @@ class PlatformEnv(gymnasium.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"PlatformEnv.render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self.max_steps = positive_int("PlatformEnv.max_steps", max_steps)
+        self.max_steps = integer("PlatformEnv.max_steps", max_steps, ge=1)
         self.noise = flag("PlatformEnv.noise", noise)
         self.action_space = spaces.Tuple(
             (
@@ -377,8 +378,8 @@ class BatchedPlatform(TensorEnv):
     obs_dim: int = OBS_DIM
 
     def __init__(self, runs: int, *, max_steps: int = MAX_STEPS, device="cpu", dtype=torch.float32, noise: bool = True):
-        runs = positive_int("runs", runs)
-        max_steps = positive_int("env.max_steps", max_steps)
+        runs = integer("runs", runs, ge=1)
+        max_steps = integer("env.max_steps", max_steps, ge=1)
         noise = flag("env.noise", noise)
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise ConfigError(f"BatchedPlatform: dtype must be a floating torch dtype, got {dtype!r}")

@@ -7,7 +7,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from torchparam.checks import integer, number
-from torchparam.envs.base import positive_int
 from torchparam.errors import ConfigError
 
 
@@ -97,7 +96,7 @@ class Schedule:
         Raises:
             ConfigError: naming the tuple (``env.alternate[1]``) or ``env.switch_period``.
         """
-        period = positive_int("env.switch_period", period)
+        period = integer("env.switch_period", period, ge=1)
         actions, params = [], []
         for i, entry in enumerate(_entries(tuples, "[action, param]", where)):
             action, param = _fields(entry, ("action", "param"), f"{where}[{i}]")

@@ -110,7 +110,7 @@ class MetaExplorer(ExplorationModule):
         long_average: ``"r_bar"`` (the long average filters r_bar) or ``"r"`` (it filters r, the
             code's second variant).
         noise: standard deviation of the Schweighofer-Doya perturbation (>= 0; 0 disables it).
-        noise_hold: decisions each perturbation is held (an integer >= 1).
+        noise_hold: decisions each perturbation is held (a positive integer).
         clamp: upper bound on ``beta * Q`` (the authors' code uses 700); ``None`` disables it.
 
     Raises:

@@ -47,7 +47,8 @@ def train(explorer: str, seeds: int, steps: int, eval_every: int, eval_episodes:
         returns = evaluate_greedy(exp.agent, eval_env, eval_episodes, eval_gen)
         points.append(exp.t)
         curve.append(returns.mean(1).float().numpy())
-        recent = {k: exp.recorder.buffers[k][:, max(exp.t - eval_every, 0):exp.t] for k in ("beta", "sigma", "episode_return")
+        since = max(exp.t - eval_every, 0)
+        recent = {k: exp.recorder.buffers[k][:, since:exp.t] for k in ("beta", "sigma", "episode_return")
                   if k in exp.recorder.buffers and exp.t > 0}
         extra = "  ".join(f"{k} {v.float().nanmean():.3f}" for k, v in recent.items())
         print(f"{explorer:8s} step {exp.t:7d}  greedy return {curve[-1].mean():.3f} +- {curve[-1].std():.3f}  "
@@ -94,7 +95,8 @@ def main() -> None:
         results = {job[0]: train(*job) for job in jobs}
     np.savez(args.out / "platform_curves.npz",
              **{f"{name}_{key}": r[key] for name, r in results.items() for key in ("steps", "curve")})
-    table = {name: {"final_mean": float(r["curve"][:, -1].mean()), "final_sd_over_seeds": float(r["curve"][:, -1].std()),
+    table = {name: {"final_mean": float(r["curve"][:, -1].mean()),
+                    "final_sd_over_seeds": float(r["curve"][:, -1].std()),
                     "best_mean": float(r["curve"].mean(0).max()), "final_per_seed": r["curve"][:, -1].tolist(),
                     "steps": args.steps, "seeds": args.seeds, "episodes_per_run": r["episodes"],
                     "train_return_last_10pct": r["train_return_last"], "wall_s": round(r["wall_s"], 1)}

@@ -30,7 +30,8 @@ def test_apply_gives_each_block_of_runs_its_values():
     out = sweep.apply({"explorer": ex}, combos, 2)
     assert ex.sigma.tolist() == [5.0, 5.0, 10.0, 10.0, 19.0, 19.0]
     assert out["sweep_explorer.sigma"].tolist() == ex.sigma.tolist()
-    with pytest.raises(ConfigError, match=r"sweep.explorer.width: not a per-run hyper-parameter; .* \['beta', 'sigma'\]"):
+    not_declared = r"sweep.explorer.width: not a per-run hyper-parameter; .* \['beta', 'sigma'\]"
+    with pytest.raises(ConfigError, match=not_declared):
         sweep.apply({"explorer": ex}, sweep.combinations({"explorer.width": [1.0, 2.0, 3.0]}), 2)
 
 

@@ -12,7 +12,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from torchparam.explore.base import Transition
-from torchparam.spaces import ParamAction, ParamActionSpace
+from torchparam.spaces import ParamActionSpace
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}

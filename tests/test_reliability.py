@@ -33,7 +33,8 @@ def cli(*args, **kwargs):
 @pytest.mark.parametrize("overrides, message", [
     (["+sweep.explorer.beta=[-1]"], "sweep.explorer.beta must be a finite number >= 0, got -1"),
     (["+sweep.agent.alpha_q=[-1]"], "sweep.agent.alpha_q must be a finite number >= 0, got -1"),
-    (["explorer=epsilon", "+sweep.explorer.eps_start=[5]"], "sweep.explorer.eps_start must be a finite number in [0, 1]"),
+    (["explorer=epsilon", "+sweep.explorer.eps_start=[5]"],
+     "sweep.explorer.eps_start must be a finite number in [0, 1]"),
     (["explorer=meta", "+sweep.explorer.m=[1]"], "sweep.explorer.m: not a per-run hyper-parameter"),
     (["explorer=meta", "+sweep.explorer.tau1=[0]"], "sweep.explorer.tau1 must be a finite number > 0, got 0"),
     (["+sweep.agent.gamma=[2]"], "sweep.agent.gamma must be a finite number in [0, 1], got 2"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Iterable
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import torch
@@ -186,9 +186,11 @@ def transition(agent: ParamActorCritic, explorer: ExplorationModule, env: Tensor
     Args:
         optimal: ``(a_star, mu_star)`` to respond to instead of calling ``env.step`` (compiled steps).
     """
-    decision, theta = agent.act(obs, explorer, generator)
+    # a Drawn stands in for the generator: it hands out numbers drawn beforehand (compiled steps)
+    source = cast("torch.Generator | None", generator)
+    decision, theta = agent.act(obs, explorer, source)
     if optimal is None:
-        result = env.step(decision.action, generator)
+        result = env.step(decision.action, source)
     else:
         assert isinstance(env, ScheduledTask)
         result = env.respond(decision.action, *optimal)

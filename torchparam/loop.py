@@ -1,4 +1,4 @@
-"""Former home of the experiment loop, kept while callers move to :mod:`torchparam.experiment` and :mod:`torchparam.app`."""
+"""Former home of the loop: callers move to :mod:`torchparam.experiment` and :mod:`torchparam.app`."""
 
 from torchparam.app import Interrupted, build_experiment, run_experiment, write_failure
 from torchparam.experiment import Experiment, transition

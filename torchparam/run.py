@@ -77,17 +77,20 @@ def main(cfg: DictConfig) -> float | None:
             raise
         kind = "checkpoint error" if isinstance(error, CheckpointError) else "config error"
         print(f"torchparam: {kind}: {error}", file=sys.stderr)
-        return _stop(2)
+        _stop(2)
+        return None
     except FloatingPointError as error:  # the finite guard or the Kalman filter: a numerical failure, artifacts kept
         if _full_error():
             raise
         print(f"torchparam: stopped: {error}; everything recorded up to then is in {out_dir}", file=sys.stderr)
-        return _stop(3)
+        _stop(3)
+        return None
     except OutputError as error:
         if _full_error():
             raise
         print(f"torchparam: stopped: {error}; what was written before is kept in {out_dir}", file=sys.stderr)
-        return _stop(4)
+        _stop(4)
+        return None
     except Interrupted as stop:
         print(f"torchparam: {stop}; everything up to step {stop.step} is saved in {stop.out_dir}", file=sys.stderr)
         print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)

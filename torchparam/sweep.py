@@ -70,7 +70,7 @@ def apply(modules: Mapping[str, nn.Module], combos: list[dict[str, Any]], runs_p
         buffer.copy_(column.to(buffer.device))
         out[f"sweep_{key}"] = buffer.cpu().numpy().copy()
         touched[group] = module
-    for group, module in touched.items():
+    for module in touched.values():
         try:
             module.check_hparams()  # type: ignore[operator]  # declared by every module with HPARAMS
         except ConfigError as error:

@@ -39,6 +39,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 EXPLORERS = ("fixed", "meta", "kalman")
 RUNS = (1, 10, 100, 1000, 10000)
@@ -98,6 +99,7 @@ def build(explorer: str | None, runs: int, steps: int, device: str, metrics: str
     overrides += [f"explorer={explorer}"] if explorer else []
     overrides += [f"runs={runs}", f"steps={steps}", f"device={device}", f"metrics.keep={metrics}",
                   f"threads={threads}", f"compile={compile}"]
+    ctx: initialize_config_module | initialize_config_dir
     if conf.startswith("pkg://"):
         ctx = initialize_config_module(config_module=conf[len("pkg://"):], version_base="1.3")
     else:
@@ -332,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
           f"device {args.device}, metrics {args.metrics}, threads {args.threads}, compile {args.compile}, "
           f"median of {args.rounds} rounds")
     print(f"{'explorer':>10} {'runs':>6} {'steps':>6} {'agent-steps/s':>15} {'peak RSS MB':>12} {'load':>6}")
-    records, failed = [], 0
+    records: list[dict[str, Any]] = []
+    failed = 0
     for explorer, r in rows:
         # a fresh process per row: peak memory is per configuration, and rows share no caches
         cmd = [sys.executable, "-m", "torchparam.bench", "--one", "--explorer", explorer, "--runs", str(r),

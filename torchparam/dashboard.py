@@ -107,7 +107,7 @@ class Dashboard:
 
     def steps_between(self, start: int, stop: int) -> np.ndarray:
         """The steps of ``[start, stop)`` this dashboard writes."""
-        if self._sampled is None:
+        if self._sampled is None or self.steps is None:  # both or neither: the steps are sampled when given
             return np.arange(start, stop)
         if stop > self.steps:
             raise ValueError(f"Dashboard.write: upto must be <= steps={self.steps} given to the Dashboard, got {stop}")

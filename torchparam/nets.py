@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -172,14 +173,14 @@ class RunNet(nn.Module):
             coeff: ``[R, out]`` step coefficients (for example ``alpha * delta`` on one output).
         """
         if self.closed_form and not self.normalized:
-            self.layers[0].ascend_closed_form(x, coeff)
+            cast(RunLinear, self.layers[0]).ascend_closed_form(x, coeff)
             return
-        params = [p for p in self.parameters()]
+        params: list[Tensor] = [p for p in self.parameters()]
         with torch.enable_grad():
             y = self.flat_output(x)  # the flat [R, out] output, whatever view a subclass gives
-            grads = torch.autograd.grad(y, params, grad_outputs=coeff)
+            grads: tuple[Tensor, ...] | list[Tensor] = torch.autograd.grad(y, params, grad_outputs=coeff)
         if self.normalized:  # per run: scale |c|^2 / |g|^2, so that dy = g . dw = c to first order
-            sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(1) for g in grads)
+            sq = cast(Tensor, sum(g.reshape(g.shape[0], -1).pow(2).sum(1) for g in grads))  # grads is never empty
             scale = coeff.pow(2).sum(1) / sq.clamp(min=1e-12)
             grads = [g * scale.view(-1, *([1] * (g.ndim - 1))) for g in grads]
         torch._foreach_add_(params, grads)
@@ -192,7 +193,7 @@ class RunNet(nn.Module):
         weights, without building the dense coefficient.
         """
         if self.closed_form and not self.normalized:
-            self.layers[0].ascend_closed_form_at(x, index, value)
+            cast(RunLinear, self.layers[0]).ascend_closed_form_at(x, index, value)
             return
         coeff = torch.zeros(value.shape[0], self.offset.shape[1], dtype=value.dtype, device=value.device)
         self.ascend(x, coeff.scatter_(1, index, value))
@@ -299,9 +300,10 @@ class Actor(RunNet):
 
     def flat_output(self, x: Tensor) -> Tensor:
         y = RunNet.forward(self, x)
-        if self.theta_mid is None:
+        mid, half = self.theta_mid, self.theta_half
+        if mid is None or half is None:  # both or neither
             return y
-        return self.theta_mid + self.theta_half * torch.tanh((y - self.theta_mid) / self.theta_half)
+        return mid + half * torch.tanh((y - mid) / half)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.flat_output(x).view(-1, self.num_actions, self.num_params)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from operator import attrgetter
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -435,20 +435,20 @@ class Recorder:
             device: where the per-run buffers go (shared ones stay on the CPU, as when recorded).
             state: :meth:`state` of the recorder that was saved (``keep="mean"``: its segments and sums).
         """
-        arrays = {name: torch.as_tensor(a) for name, a in arrays.items()}
+        tensors = {name: torch.as_tensor(a) for name, a in arrays.items()}
         shared = set(shared)
         if state is None:  # the segments and sums from the arrays themselves
-            state = _state_from_arrays(arrays, shared, self.runs)
-        names = [name for name in state.get("names", arrays) if name in arrays]
+            state = _state_from_arrays(tensors, shared, self.runs)
+        names = [name for name in state.get("names", tensors) if name in tensors]
         self._pending, self._versions, self._pending_shared, self._checked = [], [], [], True
         self.shared_data = {}
         for name in (name for name in names if name in shared):
-            saved = arrays[name]
+            saved = tensors[name]
             self._check_capacity(name, len(saved))
             buf = self.shared_data[name] = torch.full((self.steps, *saved.shape[1:]), _fill(saved.dtype),
                                                       dtype=saved.dtype)
             buf[:len(saved)] = saved
-        per_run = {name: arrays[name] for name in names if name not in shared}
+        per_run = {name: tensors[name] for name in names if name not in shared}
         for name, saved in per_run.items():
             self._check_capacity(name, saved.shape[1])
         self.storage.load(per_run, state, device)
@@ -511,7 +511,8 @@ def save_npz(path: Path, arrays: Mapping[str, np.ndarray], compress: bool = Fals
     try:
         try:
             with open(tmp, "wb") as f:
-                (np.savez_compressed if compress else np.savez)(f, **arrays)
+                save: Callable[..., None] = np.savez_compressed if compress else np.savez  # each array by its name
+                save(f, **arrays)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, path)

@@ -101,7 +101,8 @@ def _roll(env: TensorEnv, steps: int, seed: int, name: str, resume_at: int | Non
 
 def _copy(result: StepResult) -> StepResult:
     """A copy the env cannot change later (an env may hand out its own buffers)."""
-    return StepResult(*(x.clone() for x in result[:5]), {k: v.clone() for k, v in result.info.items()})
+    return StepResult(result.obs.clone(), result.reward.clone(), result.terminated.clone(), result.truncated.clone(),
+                      result.next_obs.clone(), {k: v.clone() for k, v in result.info.items()})
 
 
 def _check_obs(obs: Any, env: TensorEnv, where: str) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import gymnasium
 import numpy as np
@@ -63,18 +63,19 @@ class ActionLayout:
                 raise ValueError(f"env=gym: unsupported action space {space}; expected {SUPPORTED}")
         else:
             raise ValueError(f"env=gym: unsupported action space {space}; expected {SUPPORTED}")
+        self.boxes: list[spaces.Box] = []
         for box in boxes:
             if not isinstance(box, spaces.Box) or len(box.shape) != 1:
                 raise ValueError(f"env=gym: unsupported parameter space {box} in {space}; every action's parameters "
                                  f"must be a one-dimensional Box; expected {SUPPORTED}")
             if not (np.isfinite(box.low).all() and np.isfinite(box.high).all()):
                 raise ValueError(f"env=gym: the parameter space {box} in {space} must have finite bounds")
-        self.boxes = boxes
-        self.sizes = [int(b.shape[0]) for b in boxes]
+            self.boxes.append(box)
+        self.sizes = [int(b.shape[0]) for b in self.boxes]
         width = max(max(self.sizes), 1)
-        low = torch.full((len(boxes), width), PAD_LOW)
-        high = torch.full((len(boxes), width), PAD_HIGH)
-        for k, box in enumerate(boxes):
+        low = torch.full((len(self.boxes), width), PAD_LOW)
+        high = torch.full((len(self.boxes), width), PAD_HIGH)
+        for k, box in enumerate(self.boxes):
             low[k, : self.sizes[k]] = torch.as_tensor(box.low, dtype=torch.float32)
             high[k, : self.sizes[k]] = torch.as_tensor(box.high, dtype=torch.float32)
         self.param_space = ParamActionSpace(low, high)
@@ -99,6 +100,11 @@ class ActionLayout:
             box = self.boxes[0]
             return kinds, np.clip(param[:, : self.sizes[0]].astype(box.dtype), box.low, box.high)
         return kinds, tuple(fill(k) for k in range(len(self.boxes)))
+
+
+def flat_array(space: spaces.Space, x: Any) -> np.ndarray:
+    """``spaces.flatten(space, x)`` of a space that flattens to a Box, which is then an array."""
+    return cast(np.ndarray, spaces.flatten(space, x))
 
 
 class ObservationLayout:
@@ -130,7 +136,7 @@ class ObservationLayout:
             return np.eye(self.space.n, dtype=np.float32)[np.asarray(batch) - self.space.start]
         batched = gymnasium.vector.utils.batch_space(self.space, runs)
         items = gymnasium.vector.utils.iterate(batched, batch)
-        return np.stack([spaces.flatten(self.space, item) for item in items]).astype(np.float32)
+        return np.stack([flat_array(self.space, item) for item in items]).astype(np.float32)
 
 
 class ScaledParams(TensorEnv):
@@ -289,7 +295,7 @@ class GymAdapter(TensorEnv):
             if isinstance(self.obs_layout.space, (spaces.Box, spaces.Discrete)):
                 finals = self.obs_layout(np.stack([np.asarray(f) for f in final]), len(final))
             else:
-                finals = np.stack([spaces.flatten(self.obs_layout.space, f) for f in final]).astype(np.float32)
+                finals = np.stack([flat_array(self.obs_layout.space, f) for f in final]).astype(np.float32)
             next_obs[mask] = finals
         reward_t = torch.as_tensor(np.asarray(reward, dtype=np.float64))
         self._return += reward_t

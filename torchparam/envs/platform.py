@@ -222,10 +222,10 @@ class PlatformEnv(gymnasium.Env):
             kind_int = int(kind)
             if kind_int != kind or not 0 <= kind_int < 3:
                 raise ValueError
-            dx = np.asarray(params[kind_int], dtype=np.float64).reshape(-1)
-            if dx.size != 1:
+            values = np.asarray(params[kind_int], dtype=np.float64).reshape(-1)
+            if values.size != 1:
                 raise ValueError
-            dx = float(dx[0])
+            dx = float(values[0])
         except (TypeError, ValueError, IndexError):
             raise ValueError(
                 "PlatformEnv.step: action must be (k, (run_dx, hop_dx, leap_dx)) with k in {0, 1, 2} and "

@@ -88,7 +88,7 @@ def build(*overrides):
 
 
 def test_compile_must_divide_the_steps_at_which_the_loop_writes():
-    from torchparam.config import ConfigError
+    from torchparam.errors import ConfigError
 
     with pytest.raises(ConfigError, match="compile=16 must divide flush_every=1000"):
         build("compile=16")

@@ -13,7 +13,8 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import torchparam.run  # noqa: E402,F401  (registers schemas and resolvers)
-from torchparam.config import SCHEMAS, ConfigError, RunConfig  # noqa: E402
+from torchparam.config import SCHEMAS, RunConfig  # noqa: E402  (after the importorskip of hypothesis)
+from torchparam.errors import ConfigError  # noqa: E402  (likewise)
 from torchparam.loop import run_experiment  # noqa: E402
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")

@@ -1,4 +1,8 @@
-"""Every config schema stays in step with the constructor it builds and with its YAML file."""
+"""Every config schema stays in step with the constructor it builds and with its YAML file.
+
+The tests of one schema against its class are here, once for all schemas; a test module of a class
+keeps only what is particular to it (the Kalman explorer's gamma following the agent's, ...).
+"""
 
 import dataclasses
 import importlib
@@ -10,7 +14,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 import torchparam.run  # noqa: F401  (registers schemas and resolvers)
-from torchparam.config import SCHEMAS
+from torchparam.config import SCHEMAS, build
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 #: arguments the loop hands over at run time, per group (not config keys)
@@ -21,6 +25,17 @@ RUNTIME = {"env": {"runs", "device"}, "agent": {"runs", "obs_dim", "space", "gen
 def target_of(schema):
     module, _, name = schema._target_.rpartition(".")
     return getattr(importlib.import_module(module), name)
+
+
+def compose_group(group, name):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose("config", overrides=[f"{group}={name}"])
+
+
+def test_every_shipped_group_file_has_a_schema_and_every_schema_a_file():
+    for group in RUNTIME:
+        files = {p.stem for p in (CONF / group).glob("*.yaml")}
+        assert files == {n for g, n, _ in SCHEMAS if g == group}, group
 
 
 @pytest.mark.parametrize("group, name, schema", SCHEMAS, ids=[f"{g}/{n}" for g, n, _ in SCHEMAS])
@@ -46,9 +61,26 @@ def test_schema_fields_equal_constructor_keywords_and_defaults(group, name, sche
 
 @pytest.mark.parametrize("group, name, schema", SCHEMAS, ids=[f"{g}/{n}" for g, n, _ in SCHEMAS])
 def test_yaml_file_composes_against_its_schema(group, name, schema):
-    if not (CONF / group / f"{name}.yaml").is_file():
-        pytest.skip(f"conf/{group}/{name}.yaml not shipped")
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("config", overrides=[f"{group}={name}"])
+    cfg = compose_group(group, name)
     assert cfg[group]._target_ == schema._target_
     assert set(cfg[group].keys()) == {f.name for f in dataclasses.fields(schema)}
+
+
+@pytest.mark.parametrize("group, name, schema", SCHEMAS, ids=[f"{g}/{n}" for g, n, _ in SCHEMAS])
+def test_a_composed_group_holds_its_schemas_defaults(group, name, schema):
+    """The YAML files add no values of their own: their interpolations give the schema's default."""
+    composed = OmegaConf.to_container(compose_group(group, name)[group], resolve=True)
+    for f in dataclasses.fields(schema):
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            continue  # no default: the composed file must give it
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if OmegaConf.is_config(default) or isinstance(default, str) and default.startswith("${"):
+            continue  # the schema's own interpolations (the Kalman explorer's gamma is the agent's)
+        assert composed[f.name] == default, f"{group}/{name}.{f.name}"
+
+
+@pytest.mark.parametrize("name, schema", [(n, s) for g, n, s in SCHEMAS if g == "explorer"],
+                         ids=[n for g, n, _ in SCHEMAS if g == "explorer"])
+def test_a_composed_explorer_builds_its_class(name, schema):
+    explorer = build(compose_group("explorer", name).explorer, runs=2, num_actions=6, num_params=1)
+    assert type(explorer) is target_of(schema)

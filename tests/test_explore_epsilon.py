@@ -1,19 +1,16 @@
-"""Parameterized epsilon-greedy: the annealing schedule, the true mixture probabilities, run axis, config."""
+"""Parameterized epsilon-greedy: the annealing schedule, the true mixture probabilities, the run axis.
 
-import dataclasses
-import inspect
+Its config schema against the constructor and the YAML file: tests/test_config_schemas.py.
+"""
+
 import math
-from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from torchparam.config import SCHEMAS, EpsilonExplorerConfig, build, register_configs
 from torchparam.explore import EpsilonExplorer
 from torchparam.spaces import ParamActionSpace
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
 SPACE = ParamActionSpace.uniform(4, 1, -100, 100)
 
 
@@ -115,16 +112,3 @@ def test_epsilon_state_lives_in_buffers_and_moves_with_to():
 def test_epsilon_bad_values_name_the_key(key, value, match):
     with pytest.raises(ValueError, match=match):
         EpsilonExplorer(1, 4, 1, **{key: value})
-
-
-def test_epsilon_config_dataclass_matches_constructor_and_yaml():
-    params = inspect.signature(EpsilonExplorer.__init__).parameters
-    kwonly = {n: p.default for n, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
-    fields = {f.name: f.default for f in dataclasses.fields(EpsilonExplorerConfig) if f.name != "_target_"}
-    assert fields == kwonly
-    assert ("explorer", "epsilon", EpsilonExplorerConfig) in SCHEMAS
-    register_configs()
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose("config", overrides=["explorer=epsilon"])
-    assert {k: cfg.explorer[k] for k in fields} == fields
-    assert isinstance(build(cfg.explorer, runs=2, num_actions=6, num_params=1), EpsilonExplorer)

@@ -1,7 +1,6 @@
 """The Kalman explorer: bonus ordering, width formula, the filter it drives, states, run axis, config."""
 
 import dataclasses
-import inspect
 import math
 from pathlib import Path
 
@@ -9,7 +8,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from torchparam.config import SCHEMAS, ConfigError, KalmanExplorerConfig, build, register_configs
+from torchparam.config import KalmanExplorerConfig, build, register_configs
+from torchparam.errors import ConfigError
 from torchparam.explore import KalmanExplorer
 from torchparam.explore.base import Transition
 from torchparam.filters.ktd import KalmanTD
@@ -168,19 +168,13 @@ def test_kalman_bad_values_name_the_key(key, value, match):
         KalmanExplorer(1, 3, 1, **kw)
 
 
-def test_kalman_config_matches_constructor_and_gamma_follows_the_agent():
-    params = inspect.signature(KalmanExplorer.__init__).parameters
-    kwonly = {n: p.default for n, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
-    fields = {f.name: f.default for f in dataclasses.fields(KalmanExplorerConfig) if f.name != "_target_"}
-    assert set(fields) == set(kwonly)
-    assert fields["gamma"] == "${agent.gamma}"
-    assert {k: v for k, v in fields.items() if k != "gamma"} == {k: v for k, v in kwonly.items() if k != "gamma"}
-    assert ("explorer", "kalman", KalmanExplorerConfig) in SCHEMAS
+def test_kalman_config_gamma_follows_the_agent():
+    """The schema against the constructor and the YAML file: tests/test_config_schemas.py."""
+    assert next(f.default for f in dataclasses.fields(KalmanExplorerConfig) if f.name == "gamma") == "${agent.gamma}"
     register_configs()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("config", overrides=["explorer=kalman"])
         other = compose("config", overrides=["explorer=kalman", "agent.gamma=0.85"])
     assert cfg.explorer.gamma == cfg.agent.gamma and other.explorer.gamma == 0.85
-    assert {k: cfg.explorer[k] for k in fields if k != "gamma"} == {k: v for k, v in fields.items() if k != "gamma"}
     ex = build(other.explorer, runs=2, num_actions=6, num_params=1)
     assert isinstance(ex, KalmanExplorer) and ex.filter.gamma == 0.85

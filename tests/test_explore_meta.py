@@ -1,7 +1,5 @@
 """The meta-learning explorer: hand-computed first steps, scripted rewards, run axis, buffers, config."""
 
-import dataclasses
-import inspect
 import math
 from pathlib import Path
 
@@ -9,7 +7,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from torchparam.config import SCHEMAS, MetaExplorerConfig, build, register_configs
+from torchparam.config import build, register_configs
 from torchparam.explore import MetaExplorer
 from torchparam.explore.base import Transition
 from torchparam.spaces import ParamAction, ParamActionSpace
@@ -206,15 +204,10 @@ def test_meta_bad_values_name_the_key(key, value, match):
         MetaExplorer(1, 6, 1, **{key: value})
 
 
-def test_meta_config_dataclass_matches_constructor_and_yaml():
-    params = inspect.signature(MetaExplorer.__init__).parameters
-    kwonly = {n: p.default for n, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
-    fields = {f.name: f.default for f in dataclasses.fields(MetaExplorerConfig) if f.name != "_target_"}
-    assert fields == kwonly
-    assert ("explorer", "meta", MetaExplorerConfig) in SCHEMAS
+def test_meta_config_builds_an_explorer_that_reads_integrated_rewards():
+    """The schema against the constructor and the YAML file: tests/test_config_schemas.py."""
     register_configs()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("config", overrides=["explorer=meta"])
-    assert {k: cfg.explorer[k] for k in fields} == fields
     ex = build(cfg.explorer, runs=2, num_actions=6, num_params=1)
     assert isinstance(ex, MetaExplorer) and bool(ex.integrated.all())

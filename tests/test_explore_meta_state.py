@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from torchparam.config import ConfigError
+from torchparam.errors import ConfigError
 from torchparam.explore.base import Transition
 from torchparam.explore.meta import MetaExplorer
 from torchparam.explore.meta_state import MetaStateExplorer, observation_hash

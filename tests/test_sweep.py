@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from torchparam import sweep
-from torchparam.config import ConfigError
+from torchparam.errors import ConfigError
 from torchparam.explore import FixedExplorer
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -22,7 +22,7 @@ def run_cli(*overrides, env=None):
 @pytest.mark.parametrize("override, message", [
     ("env.switch_period=fast", "env.switch_period"),
     ("env.switch_period=0", "env.switch_period must be a positive integer, got 0"),
-    ("runs=0", "runs must be an integer >= 1, got 0"),
+    ("runs=0", "runs must be a positive integer, got 0"),
     ("explorer=nosuch", "explorer/nosuch"),
     ("explorer.sigmaa=3", "explorer.sigmaa"),
     ("agent.gamma=2", "agent.gamma must be a finite number in [0, 1], got 2.0"),
@@ -37,7 +37,7 @@ def test_bad_override_fails_naming_the_key_without_traceback(tmp_path, override,
 
 def test_full_error_shows_the_traceback(tmp_path):
     res = run_cli("runs=0", f"hydra.run.dir={tmp_path}", env={**os.environ, "HYDRA_FULL_ERROR": "1"})
-    assert res.returncode != 0 and "Traceback" in res.stderr and "runs must be an integer >= 1, got 0" in res.stderr
+    assert res.returncode != 0 and "Traceback" in res.stderr and "runs must be a positive integer, got 0" in res.stderr
 
 
 def test_non_finite_values_stop_the_run_naming_tensor_run_and_step_and_keep_artifacts(tmp_path):

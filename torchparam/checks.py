@@ -83,7 +83,8 @@ class Number:
             bad = not float(value).is_integer() if math.isfinite(float(value)) else True
         if not bad:
             x = float(value)
-            bad = math.isnan(x) or (self.finite and math.isinf(x)) or not self.ok(x)
+            exact = value if isinstance(value, numbers.Integral) else x  # ints compare exactly (2**64 - 1)
+            bad = math.isnan(x) or (self.finite and math.isinf(x)) or not self.ok(exact)
         if bad:
             raise ConfigError(f"{key} must be {self.expected}, got {value!r}")
         return int(value) if self.integer else float(value)

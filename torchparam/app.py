@@ -202,10 +202,10 @@ class QuietWriterThreads:
     it into one :class:`~torchparam.errors.OutputError` line; other thread errors print as usual.
     """
 
-    def __enter__(self):
+    def __enter__(self) -> QuietWriterThreads:
         self.previous = threading.excepthook
 
-        def hook(args):
+        def hook(args: threading.ExceptHookArgs) -> None:
             if not (args.exc_type is not None and issubclass(args.exc_type, OSError)):
                 self.previous(args)
 

@@ -72,7 +72,7 @@ class Number:
             return f"{kind} {'<=' if high[1] == ']' else '<'} {_fmt(high[0])}"
         return kind
 
-    def ok(self, x: float) -> bool:
+    def ok(self, x: float | int) -> bool:
         return not ((self.ge is not None and not x >= self.ge) or (self.gt is not None and not x > self.gt)
                     or (self.le is not None and not x <= self.le) or (self.lt is not None and not x < self.lt))
 
@@ -83,7 +83,7 @@ class Number:
             bad = not float(value).is_integer() if math.isfinite(float(value)) else True
         if not bad:
             x = float(value)
-            exact = value if isinstance(value, numbers.Integral) else x  # ints compare exactly (2**64 - 1)
+            exact = int(value) if isinstance(value, numbers.Integral) else x  # ints compare exactly (2**64 - 1)
             bad = math.isnan(x) or (self.finite and math.isinf(x)) or not self.ok(exact)
         if bad:
             raise ConfigError(f"{key} must be {self.expected}, got {value!r}")

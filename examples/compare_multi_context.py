@@ -29,7 +29,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
-from torchparam.loop import build_experiment
+from torchparam.app import build_experiment
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 AGENT = ["agent.gamma=0.95", "agent.alpha_q=0.8", "agent.alpha_critic=0.8", "agent.alpha_actor=0.6"]

@@ -50,8 +50,8 @@ def main():
     args = parser.parse_args()
     from torchparam import ParamActorCritic
     from torchparam.envs.gym_adapter import GymAdapter
+    from torchparam.experiment import Experiment
     from torchparam.explore import MetaExplorer
-    from torchparam.loop import Experiment
 
     env = GymAdapter(args.runs, id="Dart-v0", seed=0, rescale=True)
     g = torch.Generator().manual_seed(0)

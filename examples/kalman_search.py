@@ -1,7 +1,7 @@
 """Search the Kalman explorer's beta, phi and nu (its [R] buffers) on Figure 1C's task and the difficult task.
 
 All settings x seeds run in one process on the run axis, in lockstep through the steps of
-:class:`torchparam.loop.Experiment` (act, env step, explorer observe, agent update), with the
+:class:`torchparam.experiment.Experiment` (act, env step, explorer observe, agent update), with the
 default agent. For each setting: mean engagement on each task and how much the per-action widths
 sigma_a = G(P_aa) move over a run (the mean over runs and actions of max_t - min_t).
 

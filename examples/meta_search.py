@@ -1,7 +1,7 @@
 """Search the meta-learning explorer's defaults on the difficult task, many settings x seeds in one process.
 
 Every candidate setting gets ``--seeds`` runs on the run axis; all runs advance in lockstep through
-the same steps as :class:`torchparam.loop.Experiment` (act, env step, explorer observe, agent
+the same steps as :class:`torchparam.experiment.Experiment` (act, env step, explorer observe, agent
 update), with every hyper-parameter an ``[R]`` buffer set per run. Only engagement, beta and sigma
 are kept. For each setting it reports, on the mean over its seeds, the check of the design card
 (after every switch the mean sigma peaks within 200 steps at >= 1.5 x its level over the 50 steps

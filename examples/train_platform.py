@@ -24,9 +24,9 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
+from torchparam.app import build_experiment
 from torchparam.config import build
 from torchparam.evaluate import evaluate_greedy
-from torchparam.loop import build_experiment
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 

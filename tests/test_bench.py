@@ -11,7 +11,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
-from torchparam.loop import run_experiment
+from torchparam.app import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = {"explorer", "runs", "steps", "device", "agent_steps_per_s", "peak_rss_mb"}
@@ -80,7 +80,7 @@ def test_mean_metrics_keep_the_summary_of_all_metrics(tmp_path, explorer):
 
 
 def build(*overrides):
-    from torchparam.loop import build_experiment
+    from torchparam.app import build_experiment
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=["runs=3", "steps=40", "seed=2", *overrides])

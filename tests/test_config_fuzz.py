@@ -13,9 +13,9 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import torchparam.run  # noqa: E402,F401  (registers schemas and resolvers)
+from torchparam.app import run_experiment  # noqa: E402
 from torchparam.config import SCHEMAS, RunConfig  # noqa: E402  (after the importorskip of hypothesis)
 from torchparam.errors import ConfigError  # noqa: E402  (likewise)
-from torchparam.loop import run_experiment  # noqa: E402
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 NUMBERS = st.sampled_from(["-1", "0", "0.5", "1", "3", "1000", "1e9", "-0.0", "nan", "fast", "null", "[1,2]"])

@@ -10,10 +10,10 @@ from gymnasium import spaces
 from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers the schemas and resolvers)
+from torchparam.app import run_experiment
 from torchparam.envs.gym_adapter import ActionLayout, GymAdapter, ObservationLayout, ScaledParams, platform
 from torchparam.envs.platform import BatchedPlatform
 from torchparam.errors import ConfigError
-from torchparam.loop import run_experiment
 from torchparam.spaces import ParamAction
 
 CONF = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "conf")

@@ -11,8 +11,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from torchparam.app import build_experiment
 from torchparam.config import register_configs
-from torchparam.loop import build_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")

@@ -10,7 +10,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers schemas and resolvers)
-from torchparam.loop import run_experiment
+from torchparam.app import run_experiment
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 

@@ -7,12 +7,12 @@ from torchparam.agent import ParamActorCritic
 from torchparam.envs.base import StepResult, TensorEnv
 from torchparam.envs.gym_adapter import GymAdapter
 from torchparam.envs.platform import BatchedPlatform
+from torchparam.experiment import Experiment
 from torchparam.explore.base import Transition
 from torchparam.explore.fixed import FixedExplorer
 from torchparam.explore.kalman import KalmanExplorer
 from torchparam.filters.ktd import KalmanTD
 from torchparam.functional import q_learning_error, td_error
-from torchparam.loop import Experiment
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 S0, S1 = torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 1.0]])

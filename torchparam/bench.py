@@ -73,11 +73,9 @@ def machine() -> dict:
 
 
 def _build_experiment():
-    """``build_experiment``, from wherever this version keeps it (``torchparam.app``, formerly ``torchparam.loop``)."""
-    try:
-        from torchparam.app import build_experiment
-    except ImportError:
-        from torchparam.loop import build_experiment
+    """``torchparam.app.build_experiment``, imported when a row is built (the bench's parent process never needs it)."""
+    from torchparam.app import build_experiment
+
     return build_experiment
 
 

@@ -141,11 +141,11 @@ def test_save_npz_on_a_full_disk_names_the_file_and_leaves_no_partial_file(tmp_p
     path = tmp_path / "metrics.npz"
     save_npz(path, {"x": np.zeros(3)})
 
-    def disk_full(f, **arrays):
+    def disk_full(f, arrays, compress):
         f.write(b"partial")
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(np, "savez", disk_full)
+    monkeypatch.setattr(recorder_module, "_write_npz", disk_full)
     with pytest.raises(OutputError, match=f"cannot write {path}: No space left on device"):
         save_npz(path, {"x": np.ones(3)})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.npz"]

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import os
 import pickle
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -116,7 +117,9 @@ def restore(exp: Any, state: dict[str, Any], metrics_path: Path | None = None) -
 
     The recorder is refilled from the first ``state["t"]`` steps of ``metrics_path`` (a file holding
     more steps, written after the checkpoint, is fine), with the small state the checkpoint holds
-    (``keep="mean"``: its segments and per-run sums).
+    (``keep="mean"``: its segments and per-run sums). The arrays are read one at a time (an
+    uncompressed ``metrics.npz`` through ``np.memmap``), so a recorder that spools to disk
+    (``store="disk"``) resumes with memory of a block, whichever storage wrote the file.
 
     Args:
         exp: the experiment, built from the checkpointed config.
@@ -144,10 +147,11 @@ def restore(exp: Any, state: dict[str, Any], metrics_path: Path | None = None) -
     exp.t = t
 
 
-def read_steps(path: Path, t: int, names: Sequence[str], shared: set[str]) -> dict[str, torch.Tensor]:
-    """The first ``t`` steps of the named arrays of a ``metrics.npz``, as tensors.
+def read_steps(path: Path, t: int, names: Sequence[str], shared: set[str]) -> Steps:
+    """The first ``t`` steps of the named arrays of a ``metrics.npz``, read when asked (see :class:`Steps`).
 
     Per-run arrays are ``[R, T, ...]`` (``[1, T, ...]`` with ``keep="mean"``), shared ones ``[T, ...]``.
+    Only the headers are read here, so that a bad file is refused before anything is restored.
 
     Raises:
         CheckpointError: naming the file, when it is missing or unreadable, lacks an array, or holds
@@ -155,26 +159,96 @@ def read_steps(path: Path, t: int, names: Sequence[str], shared: set[str]) -> di
     """
     path = Path(path)
     _check_file(path, "trajectories", f"resume: the checkpoint at step {t} reads its ")
-    out = {}
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            missing = sorted(set(names) - set(npz.files))
+        with zipfile.ZipFile(path) as archive:
+            members = {info.filename[:-len(".npy")]: info for info in archive.infolist()
+                       if info.filename.endswith(".npy")}
+            missing = sorted(set(names) - set(members))
             if missing:
                 raise CheckpointError(f"resume: {path} lacks the arrays {missing} that the checkpoint recorded")
-            for name in names:
-                array = npz[name]
-                axis = 0 if name in shared else 1
-                if array.ndim <= axis or array.shape[axis] < t:
-                    have = array.shape[axis] if array.ndim > axis else 0
-                    raise CheckpointError(f"resume: {path} holds {have} steps of {name!r}, the checkpoint needs {t} "
-                                          f"(was metrics.npz written before the checkpoint?)")
-                out[name] = torch.from_numpy(np.ascontiguousarray(array[:t] if axis == 0 else array[:, :t]))
+            headers = {name: _member_header(path, archive, members[name]) for name in names}
     except CheckpointError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as error:
         raise CheckpointError(f"resume: {path} is not a readable metrics.npz (truncated or corrupt): "
                               f"{_first_line(error)}") from error
-    return out
+    for name, header in headers.items():
+        axis = 0 if name in shared else 1
+        if len(header.shape) <= axis or header.shape[axis] < t:
+            have = header.shape[axis] if len(header.shape) > axis else 0
+            raise CheckpointError(f"resume: {path} holds {have} steps of {name!r}, the checkpoint needs {t} "
+                                  f"(was metrics.npz written before the checkpoint?)")
+    return Steps(path, t, headers, shared)
+
+
+class _Header(NamedTuple):
+    """An ``.npy`` member: its array's header, and where its data starts in the archive (uncompressed members)."""
+
+    shape: tuple[int, ...]
+    fortran: bool
+    dtype: np.dtype
+    offset: int | None  # None: compressed, read through zipfile
+
+
+def _member_header(path: Path, archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> _Header:
+    with archive.open(info) as member:
+        version = np.lib.format.read_magic(member)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+            np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(member)
+        skip = member.tell()
+    if info.compress_type != zipfile.ZIP_STORED:
+        return _Header(shape, fortran, dtype, None)
+    with open(path, "rb") as f:  # the local header: 30 bytes, then the name and the extra field
+        f.seek(info.header_offset)
+        local = f.read(30)
+        if len(local) < 30 or local[:4] != b"PK\x03\x04":
+            raise ValueError(f"bad local header of {info.filename}")
+        offset = info.header_offset + 30 + int.from_bytes(local[26:28], "little") + \
+            int.from_bytes(local[28:30], "little") + skip
+    if offset + math.prod(shape) * dtype.itemsize > path.stat().st_size:
+        raise ValueError(f"{info.filename} is cut short")
+    return _Header(shape, fortran, dtype, offset)
+
+
+class Steps(Mapping[str, np.ndarray]):
+    """The first ``t`` steps of a ``metrics.npz``'s arrays, each read only when asked, and never kept.
+
+    An uncompressed member is a read-only ``np.memmap`` of the file (so a recorder that spools to
+    disk copies it block by block, never holding it whole); a compressed one is read into memory.
+    :meth:`header` gives an array's shape and dtype without reading it.
+    """
+
+    def __init__(self, path: Path, t: int, headers: dict[str, _Header], shared: set[str]):
+        self.path, self.t, self.headers, self.shared = Path(path), t, headers, set(shared)
+
+    def header(self, name: str) -> tuple[tuple[int, ...], np.dtype]:
+        """``(shape, dtype)`` of the first ``t`` steps of ``name``."""
+        shape = list(self.headers[name].shape)
+        shape[0 if name in self.shared else 1] = self.t
+        return tuple(shape), self.headers[name].dtype
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        header = self.headers[name]
+        try:
+            if header.offset is None:
+                with np.load(self.path, allow_pickle=False) as npz:
+                    array = npz[name]
+            elif math.prod(header.shape) == 0:
+                array = np.empty(header.shape, dtype=header.dtype)
+            else:
+                array = np.memmap(self.path, dtype=header.dtype, mode="r", offset=header.offset, shape=header.shape,
+                                  order="F" if header.fortran else "C")
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            raise CheckpointError(f"resume: {self.path} is not a readable metrics.npz (truncated or corrupt): "
+                                  f"{_first_line(error)}") from error
+        return array[:self.t] if name in self.shared else array[:, :self.t]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.headers)
+
+    def __len__(self) -> int:
+        return len(self.headers)
 
 
 def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[str] = ()) -> DictConfig:

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import math
+import mmap
 import os
-from collections.abc import Callable, Mapping, Sequence
+import re
+import tempfile
+import warnings
+import weakref
+import zipfile
+from collections.abc import Iterable, Mapping, Sequence
 from operator import attrgetter
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 import torch
@@ -18,6 +25,14 @@ from torchparam.errors import ConfigError, OutputError
 NEEDED = ("reward", "engagement", "episode_return", "episode_length")
 
 KEEPS = ("all", "mean")
+#: where ``keep="all"`` keeps its buffers: in memory (:class:`FullStorage`), in raw files of a spool folder
+#: (:class:`DiskStorage`), or on disk when the full buffers would exceed :data:`AUTO_DISK_BYTES`
+STORES = ("memory", "disk", "auto")
+#: ``store="auto"`` spools to disk when the full buffers of every per-run quantity, estimated at the first
+#: write from the recorded shapes and ``steps``, exceed these bytes (1 GiB)
+AUTO_DISK_BYTES = 2**30
+#: the size of the pieces in which the spool is filled, read and copied into ``metrics.npz``
+BLOCK_BYTES = 16 * 2**20
 #: the per-run quantities whose quantiles over runs ``keep="mean"`` keeps by default (each costs a sort per step);
 #: the ones a run does not record are skipped (episode returns belong to episodic tasks, engagement to the paper's)
 QUANTILES_OF = ("engagement", "reward", "episode_return")
@@ -37,7 +52,40 @@ def _fill(dtype: torch.dtype) -> float:
     return float("nan") if dtype.is_floating_point else 0
 
 
-class FullStorage:
+def _run_means(chunk: Tensor) -> Tensor:
+    """The means over runs ``[n, ...]`` of a chunk ``[n, R, ...]``: of the non-NaN floats, float32 ones else."""
+    return torch.nanmean(chunk, dim=1) if chunk.is_floating_point() else chunk.float().mean(1)
+
+
+class _RunMeans:
+    """Per-step means over runs ``[T, ...]`` of every per-run quantity, kept by the ``keep="all"`` storages.
+
+    Reduced from each chunk as it is written, so that a reader of the means (a dashboard, a figure)
+    need not read the full arrays. Floats average their non-NaN values (``np.nanmean(x, axis=0)`` in
+    the same dtype, up to the order of the additions; an all-NaN step gives NaN), integers and
+    booleans average as float32 (``x.mean(axis=0)``).
+    """
+
+    steps: int
+
+    def __init__(self) -> None:
+        self.mean: dict[str, Tensor] = {}
+
+    def _reduce_means(self, name: str, chunk: Tensor, t0: int) -> None:
+        """Steps ``[t0, t0 + n)`` of the means of ``name`` from its chunk ``[n, R, ...]``."""
+        means = _run_means(chunk)
+        buf = self.mean.get(name)
+        if buf is None:
+            buf = self.mean[name] = torch.full((self.steps, *means.shape[1:]), float("nan"), dtype=means.dtype,
+                                               device=means.device)
+        buf[t0:t0 + len(chunk)] = means
+
+    def means(self, upto: int) -> dict[str, Tensor]:
+        """The first ``upto`` steps as one "mean run" ``[1, upto, ...]`` (views)."""
+        return {name: buf[:upto].unsqueeze(0) for name, buf in self.mean.items()}
+
+
+class FullStorage(_RunMeans):
     """``keep="all"``: every run's values, in preallocated time-major buffers ``[T, R, ...]``.
 
     Args:
@@ -48,6 +96,7 @@ class FullStorage:
     keep = "all"
 
     def __init__(self, runs: int, steps: int):
+        super().__init__()
         self.runs, self.steps = runs, steps
         self.data: dict[str, Tensor] = {}
 
@@ -65,11 +114,16 @@ class FullStorage:
         """Every step is kept: the shared values need no bookkeeping."""
 
     def reduce(self, chunks: dict[str, Tensor], t0: int, stop: int) -> None:
-        """Nothing to reduce: the buffers already hold the chunk."""
+        """The buffers already hold the chunks: only their means over runs (of every written step)."""
+        for name, chunk in chunks.items():
+            self._reduce_means(name, chunk, t0)
 
     def views(self, upto: int) -> dict[str, Tensor]:
         """The first ``upto`` steps, run-major ``[R, upto, ...]`` (views)."""
         return {name: buf[:upto].transpose(0, 1) for name, buf in self.data.items()}
+
+    def close(self) -> None:
+        """Nothing to release."""
 
     def summaries(self) -> dict[str, Tensor]:
         """No reductions beside the buffers."""
@@ -79,12 +133,18 @@ class FullStorage:
         """No state beside the buffers."""
         return {}
 
-    def load(self, arrays: dict[str, Tensor], state: Mapping[str, Any], device: torch.device | str) -> None:
-        """Refill the buffers from saved run-major arrays ``[R, t, ...]``."""
-        self.data = {}
-        for name, saved in arrays.items():
+    def load(self, arrays: Mapping[str, Tensor | np.ndarray], state: Mapping[str, Any],
+             device: torch.device | str) -> None:
+        """Refill the buffers (and the means) from saved run-major arrays ``[R, t, ...]``, one at a time."""
+        self.data, self.mean = {}, {}
+        for name in arrays:
+            saved = _tensor(arrays[name])
             if saved.shape[1]:
-                self._buffer(name, saved[:, 0].to(device))[:saved.shape[1]] = saved.transpose(0, 1).to(device)
+                buf = self._buffer(name, saved[:, 0].to(device))
+                buf[:saved.shape[1]] = saved.transpose(0, 1).to(device)
+                for a, b in _blocks(saved.shape[1], buf[0].numel() * buf.element_size()):
+                    self._reduce_means(name, buf[a:b], a)
+            del saved
 
     def _buffer(self, name: str, value: Tensor) -> Tensor:
         buf = self.data.get(name)
@@ -167,6 +227,11 @@ class MeanStorage:
         """The first ``upto`` steps as one "mean run" ``[1, upto, ...]`` (views), read like one run."""
         return {name: buf[:upto].unsqueeze(0) for name, buf in self.data.items()}
 
+    means = views
+
+    def close(self) -> None:
+        """Nothing to release."""
+
     def summaries(self) -> dict[str, Tensor]:
         """``segment_start`` ``[S]`` and every float scalar's ``x_segment_sum``, ``x_segment_count`` ``[S * R]``."""
         if not self.sums:
@@ -187,10 +252,12 @@ class MeanStorage:
                 "sums": {name: stacked(parts, torch.float64) for name, parts in self.sums.items()},
                 "counts": {name: stacked(parts, torch.int64) for name, parts in self.counts.items()}}
 
-    def load(self, arrays: dict[str, Tensor], state: Mapping[str, Any], device: torch.device | str) -> None:
+    def load(self, arrays: Mapping[str, Tensor | np.ndarray], state: Mapping[str, Any],
+             device: torch.device | str) -> None:
         """Refill the means and quantiles from saved ``[1, t, ...]`` arrays, the rest from :meth:`state`."""
         self.data = {}
-        for name, saved in arrays.items():
+        for name in arrays:
+            saved = _tensor(arrays[name])
             buf = self.data[name] = torch.full((self.steps, *saved.shape[2:]), _fill(saved.dtype), dtype=saved.dtype,
                                                device=device)
             buf[:saved.shape[1]] = saved[0].to(device)
@@ -213,6 +280,226 @@ class MeanStorage:
         self.data[name] = torch.full((self.steps, *value.shape[1:]), float("nan"), dtype=dtype, device=value.device)
 
 
+class _Spooled(NamedTuple):
+    """One quantity's raw file: ``[*reversed(shape), T, R]`` in C order, the Fortran order of ``[R, T, *shape]``."""
+
+    path: Path
+    fd: int
+    dtype: np.dtype
+    shape: tuple[int, ...]  # of one run's value at one step
+
+    @property
+    def components(self) -> int:
+        return math.prod(self.shape)
+
+
+class DiskStorage(_RunMeans):
+    """``keep="all"`` in raw files of a spool folder, so that memory stays the size of a chunk.
+
+    Each per-run quantity ``[R, T, *shape]`` is one file, sized for all T steps when first written
+    (sparse until written) and laid out ``[*reversed(shape), T, R]`` in C order: the Fortran order of
+    ``[R, T, *shape]``. A chunk ``[n, R, *shape]`` is written as ``prod(shape)`` pieces ``[n, R]``;
+    :meth:`views` are read-only ``np.memmap`` views ``[R, upto, *shape]`` of the files (Fortran-ordered
+    pieces), which :func:`save_npz` copies into ``metrics.npz`` from the files, without transposing
+    and without reading them into memory. Steps never written read as the memory storage's (NaN
+    for floats, 0 otherwise). Per-step means over runs are kept in memory (see :class:`_RunMeans`).
+
+    The folder holds nothing :func:`save_npz` has not copied into ``metrics.npz`` at the last
+    checkpoint: :meth:`close` removes its files (and the folder, when empty), and so does the
+    garbage collector, or the interpreter's exit, when :meth:`close` was not called.
+
+    Args:
+        runs: R.
+        steps: T, the capacity.
+        spool_dir: a folder of its own (created when first written; ``*.raw`` files left there by a
+            killed process are removed); ``None``: a new temporary folder.
+    """
+
+    keep = "all"
+
+    def __init__(self, runs: int, steps: int, spool_dir: Path | str | None = None):
+        super().__init__()
+        self.runs, self.steps = runs, steps
+        self.dir = Path(tempfile.mkdtemp(prefix="torchparam-spool-")) if spool_dir is None else Path(spool_dir)
+        self.data: dict[str, _Spooled] = {}
+        self.filled: dict[str, int] = {}  # steps [0, filled) of each file were written (or filled)
+        self.closed = False
+        self._fds: list[int] = []
+        self._paths: list[Path] = []
+        self._cleared = False
+        self._finalizer = weakref.finalize(self, _remove_spool, self.dir, self._fds, self._paths)
+
+    def write(self, name: str, column: list[Tensor], t0: int) -> Tensor:
+        """Stack one quantity's pending steps ``[n, R, ...]`` and append them to its file; the stacked chunk."""
+        return self.write_chunk(name, torch.stack(column), t0)
+
+    def write_chunk(self, name: str, chunk: Tensor, t0: int) -> Tensor:
+        """Write steps ``[t0, t0 + n)`` stacked ``[n, R, ...]`` into the file; the chunk itself."""
+        spooled = self._file(name, chunk[0])
+        if t0 < 0 or t0 + len(chunk) > self.steps:
+            raise ValueError(f"recorded steps [{t0}, {t0 + len(chunk)}) of {name!r} exceed steps={self.steps}")
+        self._fill(name, t0)
+        values = chunk.detach().cpu().numpy()
+        self._put(spooled, np.ascontiguousarray(values.transpose(*range(values.ndim - 1, 1, -1), 0, 1)), t0)
+        self.filled[name] = max(self.filled[name], t0 + len(chunk))
+        return chunk
+
+    def segment(self, t: int, values: Mapping[str, Any]) -> None:
+        """Every step is kept: the shared values need no bookkeeping."""
+
+    def reduce(self, chunks: dict[str, Tensor], t0: int, stop: int) -> None:
+        """The files already hold the chunks: only their means over runs (of every written step)."""
+        for name, chunk in chunks.items():
+            self._reduce_means(name, chunk, t0)
+
+    def arrays(self, upto: int) -> dict[str, np.ndarray]:
+        """The first ``upto`` steps, run-major ``[R, upto, ...]``: read-only ``np.memmap`` views of the files."""
+        self._check_open()
+        out: dict[str, np.ndarray] = {}
+        for name, spooled in self.data.items():
+            self._fill(name, upto)
+            if spooled.components == 0:
+                out[name] = np.zeros((self.runs, upto, *spooled.shape), dtype=spooled.dtype)
+                continue
+            mm = np.memmap(spooled.path, dtype=spooled.dtype, mode="r",
+                           shape=(*reversed(spooled.shape), self.steps, self.runs))
+            out[name] = mm[..., :upto, :].T
+        return out
+
+    def views(self, upto: int) -> dict[str, Tensor]:
+        """:meth:`arrays` as tensors that share their memory."""
+        with warnings.catch_warnings():  # read-only memory: torch warns that writes would be undefined
+            warnings.simplefilter("ignore", UserWarning)
+            return {name: torch.from_numpy(view) for name, view in self.arrays(upto).items()}
+
+    def summaries(self) -> dict[str, Tensor]:
+        """No reductions beside the files."""
+        return {}
+
+    def state(self) -> dict[str, Any]:
+        """No state beside the files (a checkpoint of either storage resumes into the other)."""
+        return {}
+
+    def load(self, arrays: Mapping[str, Tensor | np.ndarray], state: Mapping[str, Any],
+             device: torch.device | str) -> None:
+        """Refill the files (and the means) from saved run-major arrays ``[R, t, ...]``, a block of steps at a time.
+
+        Each array is read once, in blocks of about :data:`BLOCK_BYTES`, so a ``np.memmap`` (a member
+        of an uncompressed ``metrics.npz``) is never wholly in memory; a Fortran-ordered one (as
+        :func:`save_npz` writes this storage's arrays) is read without transposing.
+        """
+        self._discard_files()
+        self.data, self.filled, self.mean = {}, {}, {}
+        for name in arrays:
+            saved = arrays[name]
+            if isinstance(saved, Tensor):
+                saved = saved.detach().cpu().numpy()
+            if not saved.shape[1]:
+                continue
+            first = torch.from_numpy(np.ascontiguousarray(saved[:, 0]))
+            spooled = self._file(name, first)
+            for a, b in _blocks(saved.shape[1], first.numel() * first.element_size()):
+                block = saved[:, a:b]
+                self._put(spooled, np.ascontiguousarray(block.T), a)
+                chunk = torch.from_numpy(np.ascontiguousarray(block.swapaxes(0, 1))).to(device)
+                self._reduce_means(name, chunk, a)
+                del block, chunk
+            self.filled[name] = saved.shape[1]
+            del saved
+
+    def close(self) -> None:
+        """Remove the files (and the folder, when empty): the arrays are gone, the means stay."""
+        self._finalizer()
+        self.data, self.filled, self.closed = {}, {}, True
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError(f"the recorder's spool {self.dir} was closed: its arrays are gone")
+
+    def _file(self, name: str, value: Tensor) -> _Spooled:
+        spooled = self.data.get(name)
+        if spooled is not None:
+            return spooled
+        self._check_open()
+        _check_run_axis(name, value, self.runs)
+        try:
+            dtype = np.dtype(torch.empty(0, dtype=value.dtype).numpy().dtype)
+        except TypeError as error:
+            raise TypeError(f"recorded value {name!r} of dtype {value.dtype} cannot be spooled to disk: numpy has "
+                            "no such dtype (record another dtype, or use store='memory')") from error
+        if not self._cleared:  # what a killed process left behind
+            self.dir.mkdir(parents=True, exist_ok=True)
+            for stale in self.dir.glob("*.raw"):
+                stale.unlink(missing_ok=True)
+            self._cleared = True
+        path = self.dir / f"{len(self._paths)}_{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}.raw"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._fds.append(fd)
+        self._paths.append(path)
+        spooled = self.data[name] = _Spooled(path, fd, dtype, tuple(value.shape[1:]))
+        os.ftruncate(fd, spooled.components * self.steps * self.runs * dtype.itemsize)
+        self.filled[name] = 0
+        return spooled
+
+    def _put(self, spooled: _Spooled, pieces: np.ndarray, t0: int) -> None:
+        """Write ``pieces`` ``[*reversed(shape), n, R]`` (C-contiguous) at step t0."""
+        pieces = pieces.reshape(spooled.components, -1)
+        step = self.runs * spooled.dtype.itemsize
+        for k, piece in enumerate(pieces):
+            _pwrite_all(spooled.fd, memoryview(piece.data).cast("B"), (k * self.steps + t0) * step)
+
+    def _fill(self, name: str, upto: int) -> None:
+        """Fill the steps ``[filled, upto)`` never written with NaN (floats; the rest reads 0 already)."""
+        spooled, start = self.data[name], self.filled[name]
+        if upto <= start:
+            return
+        if spooled.dtype.kind in "fc":
+            for a, b in _blocks(upto - start, self.runs * spooled.dtype.itemsize, start):
+                nan = np.full((spooled.components, b - a, self.runs), np.nan, dtype=spooled.dtype)
+                self._put(spooled, nan, a)
+        self.filled[name] = upto
+
+    def _discard_files(self) -> None:
+        _remove_spool(None, self._fds, self._paths)
+
+
+def _remove_spool(folder: Path | None, fds: list[int], paths: list[Path]) -> None:
+    """Close and remove a spool's files, then its folder if it is empty (``None``: keep the folder)."""
+    while fds:
+        try:
+            os.close(fds.pop())
+        except OSError:
+            pass
+    while paths:
+        paths.pop().unlink(missing_ok=True)
+    if folder is not None:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (files of others), or already gone
+            pass
+
+
+def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
+    while len(data):
+        written = os.pwrite(fd, data, offset)
+        data, offset = data[written:], offset + written
+
+
+def _blocks(steps: int, step_bytes: int, start: int = 0) -> Iterable[tuple[int, int]]:
+    """``[a, b)`` ranges covering steps ``[start, start + steps)``, each of about :data:`BLOCK_BYTES`."""
+    size = max(1, BLOCK_BYTES // max(1, step_bytes))
+    return ((a, min(a + size, start + steps)) for a in range(start, start + steps, size))
+
+
+def _tensor(value: Tensor | np.ndarray) -> Tensor:
+    """A tensor sharing the memory of ``value`` (a read-only memmap included, which torch would warn about)."""
+    if isinstance(value, Tensor):
+        return value
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.as_tensor(value)
+
+
 def _quantile_name(name: str, q: float) -> str:
     return f"{name}_q{q * 100:g}"
 
@@ -229,9 +516,11 @@ class Recorder:
     buffers are read) each quantity's pending steps are written with one ``torch.stack``. So a step
     costs a few list appends, and a recorded tensor must not be written in place before its chunk is
     written (:meth:`flush` raises if one was). Where the per-run steps go is the storage, chosen once
-    from ``keep``: :class:`FullStorage` (every run, ``[R, T, ...]`` in ``metrics.npz``) or
-    :class:`MeanStorage` (reductions over runs, ``[1, T, ...]``). Values shared by all runs are kept
-    whole ``[T, ...]`` in both. :attr:`buffers` and :meth:`arrays` show the layout of ``metrics.npz``.
+    from ``keep`` and ``store``: :class:`FullStorage` (every run, ``[R, T, ...]`` in ``metrics.npz``,
+    in memory), :class:`DiskStorage` (the same, in raw files of ``spool_dir``) or :class:`MeanStorage`
+    (reductions over runs, ``[1, T, ...]``). Values shared by all runs are kept whole ``[T, ...]`` in
+    memory in all three. :attr:`buffers` and :meth:`arrays` show the layout of ``metrics.npz``;
+    :meth:`means` the per-step means over runs, which every storage keeps.
 
     While writing a chunk the recorder looks for NaN and infinite values in the quantities named in
     :attr:`watch` (one check per chunk; any shape ``[R, ...]``): the first one found, by step then by
@@ -251,6 +540,12 @@ class Recorder:
         drop: per-run quantities not to keep at all (``metrics.drop``; for memory with many runs). A
             name that the run does not record, or one the summary needs (:data:`NEEDED`), is refused
             at the first step. Dropped quantities are not seen by the finite guard.
+        store: where ``keep="all"`` keeps every run's steps: ``"memory"``, ``"disk"`` (raw files in
+            ``spool_dir``, see :class:`DiskStorage`; memory then holds a chunk, the means and the shared
+            values), or ``"auto"``: disk when the full buffers, estimated at the first write (or
+            :meth:`load`) from the shapes and ``steps``, exceed :data:`AUTO_DISK_BYTES`. ``keep="mean"``
+            is small and always in memory. Call :meth:`close` once the last ``metrics.npz`` is written.
+        spool_dir: the folder of the disk storage's files (``None``: a temporary folder).
 
     >>> rec = Recorder(runs=2, steps=3)
     >>> for t in range(3):
@@ -260,13 +555,16 @@ class Recorder:
     """
 
     def __init__(self, runs: int, steps: int, keep: str = "all", quantiles: Sequence[float] = (0.1, 0.5, 0.9),
-                 quantiles_of: Sequence[str] | None = None, chunk: int | None = None, drop: Sequence[str] = ()):
+                 quantiles_of: Sequence[str] | None = None, chunk: int | None = None, drop: Sequence[str] = (),
+                 store: str = "memory", spool_dir: Path | str | None = None):
         needed = sorted(set(drop) & set(NEEDED))
         if needed:
             raise ConfigError(f"metrics.drop cannot drop {needed}: the summary is computed from them")
         self.drop = frozenset(drop)
         if keep not in KEEPS:
             raise ConfigError(f"metrics.keep must be one of {list(KEEPS)}, got {keep!r}")
+        if store not in STORES:
+            raise ConfigError(f"metrics.store must be one of {list(STORES)}, got {store!r}")
         quantiles = [float(q) for q in quantiles]
         if any(not 0.0 <= q <= 1.0 for q in quantiles):
             raise ConfigError(f"metrics.quantiles must lie in [0, 1], got {quantiles}")
@@ -275,8 +573,13 @@ class Recorder:
         quantiles_of = QUANTILES_OF if quantiles_of is None else tuple(quantiles_of)
         self.runs, self.steps, self.keep, self.quantiles, self.quantiles_of = runs, steps, keep, quantiles, quantiles_of
         self.chunk = chunk or max(1, min(64, 2**16 // runs))
-        self.storage: FullStorage | MeanStorage = (FullStorage(runs, steps) if keep == "all" else
-                                                   MeanStorage(runs, steps, quantiles, quantiles_of))
+        self.store, self.spool_dir = store if keep == "all" else "memory", spool_dir
+        self.storage: FullStorage | DiskStorage | MeanStorage
+        if keep == "mean":
+            self.storage = MeanStorage(runs, steps, quantiles, quantiles_of)
+        else:
+            self.storage = DiskStorage(runs, steps, spool_dir) if self.store == "disk" else FullStorage(runs, steps)
+        self._undecided = self.store == "auto"  # the storage is chosen at the first write
         self.shared_data: dict[str, Tensor] = {}  # [T, ...], whatever the storage
         self.watch: tuple[str, ...] = ()
         self.non_finite: NonFinite | None = None
@@ -323,6 +626,8 @@ class Recorder:
             return
         t0, n = self._t0, len(pending)
         names = list(pending[0])
+        self._decide({name: value.shape for name, value in pending[0].items()},
+                     {name: value.dtype for name, value in pending[0].items()})
         for i, (values, before) in enumerate(zip(pending, versions)):
             if tuple(map(_version, values.values())) != before:
                 changed = next(k for k, v, b in zip(names, values.values(), before) if v._version != b)
@@ -336,7 +641,18 @@ class Recorder:
         self.flush()
         chunks = self._checked_names(chunks, stacked=True)
         n = len(next(iter(chunks.values())))
+        self._decide({name: c.shape[1:] for name, c in chunks.items()}, {name: c.dtype for name, c in chunks.items()})
         self._commit(t0, n, {name: self.storage.write_chunk(name, chunk, t0) for name, chunk in chunks.items()})
+
+    def _decide(self, shapes: Mapping[str, Sequence[int]], dtypes: Mapping[str, torch.dtype | np.dtype]) -> None:
+        """``store="auto"``: spool to disk if the full buffers of these per-step shapes ``[R, ...]`` are large."""
+        if not self._undecided:
+            return
+        self._undecided = False
+        itemsize = {name: torch.empty(0, dtype=d).element_size() if isinstance(d, torch.dtype) else np.dtype(d).itemsize
+                    for name, d in dtypes.items()}
+        if sum(self.steps * math.prod(shape) * itemsize[name] for name, shape in shapes.items()) > AUTO_DISK_BYTES:
+            self.storage = DiskStorage(self.runs, self.steps, self.spool_dir)
 
     def _checked_names(self, values: dict[str, Tensor], stacked: bool = False) -> dict[str, Tensor]:
         """At the first step, refuse ``metrics.drop`` and ``metrics.quantiles_of`` names the run does not record."""
@@ -408,12 +724,55 @@ class Recorder:
         return {**out, **self.storage.summaries()}
 
     def arrays(self, upto: int | None = None, copy: bool = True) -> dict[str, np.ndarray]:
-        """Numpy arrays of the first ``upto`` steps (all by default): copies, or read-only views with ``copy=False``."""
-        out = {name: t.numpy() for name, t in self.arrays_torch(upto, copy).items()}
+        """Numpy arrays of the first ``upto`` steps (all by default): copies, or read-only views with ``copy=False``.
+
+        With the disk storage the views of the per-run arrays are ``np.memmap`` views of its files
+        (Fortran-ordered pieces, see :class:`DiskStorage`): reading one reads the disk (through the
+        page cache), and :func:`save_npz` copies them file to file. Prefer :meth:`means` to
+        averaging them over runs.
+        """
+        if not isinstance(self.storage, DiskStorage):
+            out = {name: t.numpy() for name, t in self.arrays_torch(upto, copy).items()}
+        else:
+            self.flush()
+            upto = self.steps if upto is None else upto
+            out = {**{name: _numpy(buf[:upto], copy) for name, buf in self.shared_data.items()},
+                   **{name: np.array(view, order="C") if copy else view
+                      for name, view in self.storage.arrays(upto).items()}}
         if not copy:
             for arr in out.values():
                 arr.flags.writeable = False
         return out
+
+    def means(self, upto: int | None = None) -> dict[str, np.ndarray]:
+        """Per-step means over runs of the first ``upto`` steps (all by default), laid out as ``keep="mean"``'s arrays.
+
+        Every per-run quantity as one "mean run" ``[1, upto, ...]`` and the shared values ``[upto, ...]``
+        (copies): what a dashboard or a figure of means needs, without reading the per-run arrays.
+        With ``keep="all"`` the means are reduced from each chunk as it is written (floats: the mean
+        of the non-NaN values, ``np.nanmean(x, axis=0)`` in the same dtype up to the order of the
+        additions; integers and booleans: float32 means); with ``keep="mean"`` they are its own arrays
+        (its quantiles included).
+
+        >>> rec = Recorder(runs=2, steps=2)
+        >>> rec.record(0, {"x": torch.tensor([1.0, float("nan")])})
+        >>> rec.record(1, {"x": torch.tensor([1.0, 3.0])})
+        >>> rec.means()["x"].tolist()
+        [[1.0, 2.0]]
+        """
+        self.flush()
+        upto = self.steps if upto is None else upto
+        return {**{name: _numpy(buf[:upto], True) for name, buf in self.shared_data.items()},
+                **{name: _numpy(mean, True) for name, mean in self.storage.means(upto).items()}}
+
+    def close(self) -> None:
+        """Release the storage: the disk storage removes its spool (call it once the last ``metrics.npz`` is written).
+
+        The per-run arrays of the disk storage are gone afterwards (reading them raises
+        ``RuntimeError``); :meth:`means` and the shared values stay. Nothing happens in memory.
+        """
+        self.flush()
+        self.storage.close()
 
     def state(self) -> dict[str, Any]:
         """The small state a checkpoint holds beside ``metrics.npz``: which arrays are buffers, and the storage's own.
@@ -430,32 +789,65 @@ class Recorder:
 
         Args:
             arrays: the recorder's arrays of the steps done, in the layout of ``metrics.npz`` (other
-                arrays, such as ``x_segment_sum``, are read only without ``state``).
+                arrays, such as ``x_segment_sum``, are read only without ``state``). Each is read once,
+                one at a time, so a mapping that reads them when asked (with a ``header(name)`` giving
+                ``(shape, dtype)`` without reading, as :func:`torchparam.checkpoint.read_steps` returns)
+                is never wholly in memory: the disk storage streams ``np.memmap`` arrays block by block.
             shared: the names of the shared arrays.
             device: where the per-run buffers go (shared ones stay on the CPU, as when recorded).
             state: :meth:`state` of the recorder that was saved (``keep="mean"``: its segments and sums).
         """
-        tensors = {name: torch.as_tensor(a) for name, a in arrays.items()}
         shared = set(shared)
         if state is None:  # the segments and sums from the arrays themselves
-            state = _state_from_arrays(tensors, shared, self.runs)
-        names = [name for name in state.get("names", tensors) if name in tensors]
+            state = _state_from_arrays({name: _tensor(a) for name, a in arrays.items()}, shared, self.runs)
+        names = [name for name in state.get("names", arrays) if name in arrays]
         self._pending, self._versions, self._pending_shared, self._checked = [], [], [], True
         self.shared_data = {}
         for name in (name for name in names if name in shared):
-            saved = tensors[name]
+            saved = _tensor(arrays[name])
             self._check_capacity(name, len(saved))
             buf = self.shared_data[name] = torch.full((self.steps, *saved.shape[1:]), _fill(saved.dtype),
                                                       dtype=saved.dtype)
             buf[:len(saved)] = saved
-        per_run = {name: tensors[name] for name in names if name not in shared}
-        for name, saved in per_run.items():
-            self._check_capacity(name, saved.shape[1])
+        per_run = _Lazy(arrays, [name for name in names if name not in shared])
+        # a mapping that reads its arrays when asked (checkpoint.read_steps) tells their headers without reading
+        header = getattr(arrays, "header", lambda name: (arrays[name].shape, arrays[name].dtype))
+        shapes, dtypes = {}, {}
+        for name in per_run:
+            shape, dtypes[name] = header(name)
+            self._check_capacity(name, shape[1])
+            shapes[name] = (shape[0], *shape[2:])
+        self._decide(shapes, dtypes)
         self.storage.load(per_run, state, device)
 
     def _check_capacity(self, name: str, upto: int) -> None:
         if upto > self.steps:
             raise ConfigError(f"resume: {name} holds {upto} steps, more than steps={self.steps}")
+
+
+def _numpy(tensor: Tensor, copy: bool) -> np.ndarray:
+    """A CPU tensor's numpy view, or a C-contiguous copy of any."""
+    if copy or tensor.device.type != "cpu":
+        tensor = tensor.to("cpu", memory_format=torch.contiguous_format, copy=True)
+    return tensor.numpy()
+
+
+class _Lazy(Mapping):
+    """The named entries of a mapping, fetched only when read (a storage loads them one at a time)."""
+
+    def __init__(self, source: Mapping[str, Any], names: Sequence[str]):
+        self.source, self.names = source, list(names)
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self.names:
+            raise KeyError(name)
+        return self.source[name]
+
+    def __iter__(self):
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
 
 
 def _state_from_arrays(arrays: dict[str, Tensor], shared: set[str], runs: int) -> dict[str, Any]:
@@ -495,12 +887,15 @@ def save_npz(path: Path, arrays: Mapping[str, np.ndarray], compress: bool = Fals
     """Write arrays atomically (temporary file, fsync, then rename), loadable with numpy alone.
 
     Uncompressed by default: trajectories of floats barely compress, and zlib writes them ten times
-    slower than the disk does.
+    slower than the disk does. Each array is streamed into its ``.npy`` member (as ``np.savez`` does)
+    in pieces of at most :data:`BLOCK_BYTES`; a ``np.memmap`` whose Fortran order is a series of
+    contiguous runs of its file (the views of :class:`DiskStorage`) is written ``fortran_order`` and
+    copied from the file with plain reads, so that neither a copy nor its mapped pages enter memory.
 
     Args:
         path: the ``.npz`` file.
         arrays: the arrays by name.
-        compress: zlib-compress every array (``np.savez_compressed``).
+        compress: zlib-compress every array (as ``np.savez_compressed``).
 
     Raises:
         OutputError: naming the file, when it cannot be written (a full disk, a read-only folder); no
@@ -511,8 +906,7 @@ def save_npz(path: Path, arrays: Mapping[str, np.ndarray], compress: bool = Fals
     try:
         try:
             with open(tmp, "wb") as f:
-                save: Callable[..., None] = np.savez_compressed if compress else np.savez  # each array by its name
-                save(f, **arrays)
+                _write_npz(f, arrays, compress)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, path)
@@ -521,3 +915,60 @@ def save_npz(path: Path, arrays: Mapping[str, np.ndarray], compress: bool = Fals
             raise
     except OSError as error:
         raise OutputError(f"cannot write {path}: {error.strerror or error}") from error
+
+
+def _write_npz(f: IO[bytes], arrays: Mapping[str, np.ndarray], compress: bool) -> None:
+    """The members ``NAME.npy`` of an ``.npz`` archive, as ``np.savez`` (or ``np.savez_compressed``) writes them."""
+    with zipfile.ZipFile(f, mode="w", compression=zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED,
+                         allowZip64=True) as archive:
+        for name, value in arrays.items():
+            array = np.asanyarray(value)
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                extents = _file_extents(array)
+                if extents is None:
+                    np.lib.format.write_array(member, array, allow_pickle=True)
+                else:
+                    _copy_extents(member, array, *extents)
+
+
+def _file_extents(array: np.ndarray) -> tuple[str, list[tuple[int, int]]] | None:
+    """Where a ``np.memmap``'s Fortran order lies in its file: ``(file, [(offset, bytes), ...])``, or None.
+
+    Only for an array that is not C-contiguous, with at least two axes, whose reversed-axes
+    transpose is C-contiguous along its last two axes (``[..., T, R]`` pieces of a file).
+    """
+    if not isinstance(array, np.memmap) or array.filename is None or array.ndim < 2 or array.flags.c_contiguous:
+        return None
+    root: np.ndarray = array
+    while isinstance(root.base, np.ndarray):
+        root = root.base
+    if not isinstance(root.base, mmap.mmap):
+        return None
+    start = root.__array_interface__["data"][0]
+    pieces = array.T
+    extents = []
+    for index in np.ndindex(*pieces.shape[:-2]):
+        piece = pieces[index]
+        if not piece.flags.c_contiguous:
+            return None
+        extents.append((int(array.offset) + piece.__array_interface__["data"][0] - start, piece.nbytes))
+    return str(array.filename), extents
+
+
+def _copy_extents(member: IO[bytes], array: np.ndarray, filename: str, extents: list[tuple[int, int]]) -> None:
+    """An ``.npy`` of ``array`` in Fortran order, its data copied from the file's extents, a block at a time."""
+    header = {"descr": np.lib.format.dtype_to_descr(array.dtype), "fortran_order": True, "shape": array.shape}
+    try:
+        np.lib.format.write_array_header_1_0(member, header)
+    except ValueError:  # a header beyond 64 KiB
+        np.lib.format.write_array_header_2_0(member, header)
+    block = bytearray(min(BLOCK_BYTES, max((size for _, size in extents), default=0)))
+    with open(filename, "rb", buffering=0) as source:
+        for offset, size in extents:
+            source.seek(offset)
+            while size:
+                read = source.readinto(memoryview(block)[:min(size, len(block))])
+                if not read:
+                    raise OSError(f"{filename} ends before the recorded steps")
+                member.write(memoryview(block)[:read])
+                size -= read

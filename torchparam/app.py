@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
@@ -17,6 +18,7 @@ from torchparam import sweep
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
 from torchparam.config import build, check_run_config, to_container
 from torchparam.errors import CheckpointError, OutputError
+from torchparam.evaluate import GreedyEvaluation
 from torchparam.experiment import CompiledStepper, EagerStepper, Experiment, Sink, stat_name
 from torchparam.guard import FiniteGuard
 from torchparam.hparams import run_hparams
@@ -117,12 +119,15 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
         record_resume(out_dir, cfg, overrides)
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
     dashboard = make_dashboard(cfg, exp, out_dir, first=state is None, written=exp.t)
-    artifacts = Artifacts(out_dir, describe(cfg), int(cfg.runs), compress=bool(cfg.metrics.compress))
+    evaluation = make_evaluation(cfg, exp, run_dir / METRICS if state is not None else None)
+    artifacts = Artifacts(out_dir, describe(cfg), int(cfg.runs), compress=bool(cfg.metrics.compress),
+                          evaluation=evaluation)
     every = int(cfg.checkpoint_every) if cfg.checkpoint and cfg.checkpoint_every else int(cfg.flush_every)
     checkpointer = Checkpointer(out_dir, artifacts, config_yaml, lambda: exp.t,
                                 every=int(cfg.checkpoint_every) if cfg.checkpoint else 0, at_end=bool(cfg.checkpoint))
     explorer_name = cfg.explorer._target_.rsplit(".", 1)[-1]
-    exp.sinks += [Progress(bool(cfg.progress) and sys.stderr.isatty()), artifacts, checkpointer,
+    exp.sinks += [*([evaluation] if evaluation is not None else []),
+                  Progress(bool(cfg.progress) and sys.stderr.isatty()), artifacts, checkpointer,
                   TensorBoard(dashboard, every, artifacts, run_hparams(to_container(cfg)), figure=bool(cfg.figure),
                               title=f"{explorer_name}, {exp.env.runs} runs")]
     failure: BaseException | None = None
@@ -148,6 +153,22 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
     if status == "interrupted":
         raise Interrupted(out_dir, exp.t, exp.steps, stop.received or signal.SIGINT)
     return artifacts.summary
+
+
+def make_evaluation(cfg: DictConfig, exp: Experiment, metrics: Path | None) -> GreedyEvaluation | None:
+    """The greedy evaluation of ``cfg.evaluate`` (None when it asks for none), continuing a resumed curve."""
+    ev = cfg.evaluate
+    if not (ev.every or ev.final_episodes):
+        return None
+    runs, device = exp.env.runs, torch.device(cfg.device)
+    evaluation = GreedyEvaluation(lambda: build(cfg.env, runs=runs, device=device), int(cfg.seed), every=ev.every,
+                                  episodes=ev.episodes, final_episodes=ev.final_episodes,
+                                  success_return=ev.success_return, max_steps=ev.max_steps)
+    if metrics is not None and metrics.is_file():
+        with np.load(metrics) as saved:
+            if "eval_step" in saved:
+                evaluation.load({k: saved[k] for k in ("eval_step", "eval_greedy_return")}, exp.t)
+    return evaluation
 
 
 def make_dashboard(cfg: DictConfig, exp: Experiment, out_dir: Path, first: bool, written: int) -> Any:

@@ -233,6 +233,20 @@ class MetricsConfig:
 
 
 @dataclass
+class EvaluateConfig:
+    """``evaluate.*``: greedy evaluation on a separate copy of the task.
+
+    See :class:`torchparam.evaluate.GreedyEvaluation`.
+    """
+
+    every: int = 0  # steps between learning-curve points (0: none)
+    episodes: int = 50  # episodes per run for each curve point
+    final_episodes: int = 0  # episodes per run at the end of a finished run (0: none)
+    success_return: float | None = None  # an episode whose return reaches this is a success
+    max_steps: int = 1_000_000  # a bound on the lockstep steps of one evaluation
+
+
+@dataclass
 class DashboardConfig:
     """``dashboard.*``: how much of the run TensorBoard gets (see :class:`torchparam.dashboard.Dashboard`)."""
 
@@ -262,6 +276,7 @@ class RunConfig:
     flush_denormal: bool = True
     metrics: MetricsConfig = field(default_factory=lambda: MetricsConfig())
     dashboard: DashboardConfig = field(default_factory=lambda: DashboardConfig())
+    evaluate: EvaluateConfig = field(default_factory=lambda: EvaluateConfig())
     sweep: SweepConfig = field(default_factory=lambda: SweepConfig())
 
 

@@ -1,17 +1,26 @@
-"""Greedy evaluation of a trained agent: argmax Q with the actor's parameters, no exploration."""
+"""Greedy evaluation of a trained agent (argmax Q with the actor's parameters, no exploration), and its sink."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
 import torch
 from torch import Tensor
 
 from torchparam.agent import ParamActorCritic
+from torchparam.checks import Number, integer, optional
 from torchparam.envs.base import TensorEnv
+from torchparam.experiment import Experiment, Sink
 from torchparam.spaces import ParamAction
 
 
-def greedy_action(agent: ParamActorCritic, obs: Tensor) -> ParamAction:
+def greedy_action(agent: Any, obs: Tensor) -> ParamAction:
     """The greedy parameterized action of every run: ``argmax_a Q(s, a)`` with ``theta_a(s)``, clipped.
+
+    An agent with a ``greedy(obs)`` method (the deep learners) decides for itself.
 
     Args:
         agent: the agent (its Q-head and actor).
@@ -20,6 +29,8 @@ def greedy_action(agent: ParamActorCritic, obs: Tensor) -> ParamAction:
     Returns:
         A :class:`ParamAction` (``action [R]``, ``param [R, P]``).
     """
+    if hasattr(agent, "greedy"):
+        return agent.greedy(obs)
     x = agent.features(obs)
     action = agent.qhead(x).argmax(dim=1)
     theta = agent.actor(x)[torch.arange(obs.shape[0], device=obs.device), action]
@@ -27,7 +38,7 @@ def greedy_action(agent: ParamActorCritic, obs: Tensor) -> ParamAction:
 
 
 @torch.no_grad()
-def evaluate_greedy(agent: ParamActorCritic, env: TensorEnv, episodes: int, generator: torch.Generator | None = None,
+def evaluate_greedy(agent: Any, env: TensorEnv, episodes: int, generator: torch.Generator | None = None,
                     max_steps: int = 100_000) -> Tensor:
     """Returns of the first ``episodes`` greedy episodes of every run, ``[R, episodes]``.
 
@@ -55,8 +66,9 @@ def evaluate_greedy(agent: ParamActorCritic, env: TensorEnv, episodes: int, gene
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     runs = env.runs
-    if agent.gamma.shape[0] != runs:
-        raise ValueError(f"the agent has {agent.gamma.shape[0]} runs but the environment {runs}")
+    agent_runs = agent.gamma.shape[0] if isinstance(agent, ParamActorCritic) else getattr(agent, "runs", runs)
+    if agent_runs != runs:
+        raise ValueError(f"the agent has {agent_runs} runs but the environment {runs}")
     obs = env.reset(generator)
     device = obs.device
     returns = torch.full((runs, episodes), float("nan"), dtype=torch.float64, device=device)
@@ -76,3 +88,78 @@ def evaluate_greedy(agent: ParamActorCritic, env: TensorEnv, episodes: int, gene
         running = torch.where(result.terminated | result.truncated, torch.zeros_like(running), running)
         obs = result.obs
     return returns
+
+
+class GreedyEvaluation(Sink):
+    """Greedy returns on a separate copy of the task: a learning curve every ``every`` steps and a final score.
+
+    Each evaluation resets its own environment and draws from its own generator, seeded from the
+    run's seed and the step, so the training run (its generator, its state) is untouched and a
+    resumed run evaluates exactly as an uninterrupted one. At the end of a finished run every run
+    plays ``final_episodes`` episodes; :attr:`results` then holds what ``summary.json`` reports.
+
+    Args:
+        make_env: builds the evaluation copy (R runs, the training task's config).
+        seed: the run's seed.
+        every: steps between curve points (0: no curve).
+        episodes: episodes per run for each curve point.
+        final_episodes: episodes per run at the end (0: none).
+        success_return: an episode whose return reaches this counts as a success (null: not counted).
+        max_steps: a bound on the lockstep steps of one evaluation.
+    """
+
+    def __init__(self, make_env: Callable[[], TensorEnv], seed: int, every: int = 0, episodes: int = 50,
+                 final_episodes: int = 1000, success_return: float | None = None, max_steps: int = 1_000_000):
+        self.every = integer("evaluate.every", every, ge=0)
+        self.episodes = integer("evaluate.episodes", episodes, ge=1)
+        self.final_episodes = integer("evaluate.final_episodes", final_episodes, ge=0)
+        self.success_return = optional(Number(), "evaluate.success_return", success_return)
+        self.max_steps = integer("evaluate.max_steps", max_steps, ge=1)
+        self.make_env, self.seed = make_env, int(seed)
+        self._env: TensorEnv | None = None
+        self.curve_steps: list[int] = []
+        self.curve: list[np.ndarray] = []  # [R] mean greedy return of each point
+        self.results: dict[str, Any] = {}
+
+    def _returns(self, exp: Experiment, episodes: int) -> Tensor:
+        if self._env is None:
+            self._env = self.make_env()
+        generator = torch.Generator(device="cpu").manual_seed((self.seed * 1_000_003 + exp.t) % 2**63)
+        return evaluate_greedy(exp.agent, self._env, episodes, generator, max_steps=self.max_steps)
+
+    def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
+        if self.every and exp.t // self.every > t0 // self.every:
+            returns = self._returns(exp, self.episodes)
+            self.curve_steps.append(exp.t)
+            self.curve.append(returns.nanmean(1).float().cpu().numpy())
+
+    def load(self, arrays: dict[str, np.ndarray], upto: int) -> None:
+        """Continue the curve of a resumed run from its ``metrics.npz`` (points up to step ``upto``)."""
+        if "eval_step" in arrays:
+            keep = arrays["eval_step"] <= upto
+            self.curve_steps = [int(s) for s in arrays["eval_step"][keep]]
+            self.curve = list(np.asarray(arrays["eval_greedy_return"])[:, keep].T)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The learning curve for ``metrics.npz``: ``eval_step`` ``[E]``, ``eval_greedy_return`` ``[R, E]``."""
+        if not self.curve:
+            return {}
+        return {"eval_step": np.asarray(self.curve_steps, dtype=np.int64),
+                "eval_greedy_return": np.stack(self.curve, 1).astype(np.float32)}
+
+    def on_end(self, exp: Experiment, status: str) -> None:
+        self.results = {"env_steps": exp.t}
+        if status != "ok" or not self.final_episodes:
+            return
+        returns = self._returns(exp, self.final_episodes)
+        per_run = returns.nanmean(1).cpu().numpy()
+        self.results.update(final_greedy_return=float(np.mean(per_run)),
+                            final_greedy_return_sd_over_runs=float(np.std(per_run)),
+                            final_greedy_return_per_run=[float(x) for x in per_run],
+                            final_greedy_episodes=self.final_episodes)
+        if self.success_return is not None:
+            success = (returns >= self.success_return).double().mean(1).cpu().numpy()
+            self.results.update(final_greedy_success=float(np.mean(success)),
+                                final_greedy_success_per_run=[float(x) for x in success])
+        if not math.isfinite(self.results["final_greedy_return"]):
+            self.results["final_greedy_return"] = float("nan")

@@ -15,6 +15,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from torchparam import summary as summaries
 from torchparam.checkpoint import CHECKPOINT, save_checkpoint
 from torchparam.errors import OutputError
@@ -46,13 +48,16 @@ class Artifacts(Sink):
         compress: zlib-compress ``metrics.npz`` (``metrics.compress``).
     """
 
-    def __init__(self, out_dir: Path, describe: dict[str, Any], runs: int, compress: bool = False):
+    def __init__(self, out_dir: Path, describe: dict[str, Any], runs: int, compress: bool = False,
+                 evaluation: Any = None):
         self.out_dir, self.describe, self.runs, self.compress = Path(out_dir), describe, runs, compress
+        self.evaluation = evaluation  # a GreedyEvaluation: its curve and final scores join the artifacts
         self.summary: dict[str, Any] = {}
         self.metrics_at: int | None = None  # the steps metrics.npz holds, once written by this process
 
     def arrays(self, exp: Experiment) -> dict[str, Any]:
-        return {**exp.recorder.arrays(exp.t, copy=False), **exp.per_run}  # read-only views: no second copy
+        extra = self.evaluation.arrays() if self.evaluation is not None else {}
+        return {**exp.recorder.arrays(exp.t, copy=False), **exp.per_run, **extra}  # read-only views: no copy
 
     def save_metrics(self, exp: Experiment) -> None:
         save_npz(self.out_dir / METRICS, self.arrays(exp), compress=self.compress)
@@ -60,7 +65,9 @@ class Artifacts(Sink):
 
     def on_end(self, exp: Experiment, status: str) -> None:
         arrays = self.arrays(exp)
-        self.summary = {"status": status, **summaries.summarize(arrays, exp.t, self.runs), "config": self.describe}
+        results = self.evaluation.results if self.evaluation is not None else {}
+        self.summary = {"status": status, **summaries.summarize(arrays, exp.t, self.runs), **results,
+                        "config": self.describe}
         errors = []
         for write in (lambda: write_json(self.out_dir / SUMMARY, self.summary), lambda: self.save_metrics(exp)):
             try:
@@ -137,7 +144,14 @@ class TensorBoard(Sink):
         from torchparam import plots
 
         arrays = self.artifacts.arrays(exp)
-        self.dashboard.write(arrays, exp.t)
+        self.dashboard.write(exp.recorder.arrays(exp.t, copy=False), exp.t)
+        evaluation = self.artifacts.evaluation
+        if evaluation is not None:
+            for step, returns in zip(evaluation.curve_steps, evaluation.curve):
+                self.dashboard.writer.add_scalar("eval/greedy_return", float(np.nanmean(returns)), step)
+            for key in ("final_greedy_return", "final_greedy_success"):
+                if key in evaluation.results:
+                    self.dashboard.writer.add_scalar(f"eval/{key}", evaluation.results[key], exp.t)
         metric, value = summaries.headline(self.artifacts.summary) if self.artifacts.summary else ("", float("nan"))
         if status == "ok" and value == value:  # finished runs only: interrupted ones log at their resume
             self.dashboard.add_hparams(self.hparams, {f"summary/mean_{metric}": value})

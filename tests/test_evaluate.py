@@ -1,0 +1,97 @@
+"""Greedy evaluation: the returns it counts, and the sink that gives a run its learning curve and final score."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchparam.envs.base import StepResult, TensorEnv
+from torchparam.evaluate import GreedyEvaluation, evaluate_greedy
+from torchparam.spaces import ParamAction, ParamActionSpace
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Countdown(TensorEnv):
+    """Episodes of ``length`` steps; reward 1 for action 1, 0 for action 0; run r's episodes last r + 1 steps."""
+
+    def __init__(self, runs):
+        self.runs, self.obs_dim, self.space = runs, 1, ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+        self.left = torch.arange(runs) + 1
+
+    def reset(self, generator=None):
+        self.left = torch.arange(self.runs) + 1
+        return torch.ones(self.runs, 1)
+
+    def step(self, action, generator=None):
+        self.left = self.left - 1
+        done = self.left == 0
+        self.left = torch.where(done, torch.arange(self.runs) + 1, self.left)
+        obs = torch.ones(self.runs, 1)
+        return StepResult(obs, action.action.float(), done, torch.zeros_like(done), obs, {})
+
+
+class Always:
+    def __init__(self, runs, k):
+        self.runs, self.k = runs, k
+
+    def greedy(self, obs):
+        return ParamAction(torch.full((obs.shape[0],), self.k), torch.zeros(obs.shape[0], 1))
+
+
+def test_greedy_returns_sum_each_episodes_rewards_run_by_run():
+    returns = evaluate_greedy(Always(3, 1), Countdown(3), episodes=4)
+    assert returns.tolist() == [[1.0] * 4, [2.0] * 4, [3.0] * 4]
+    assert evaluate_greedy(Always(3, 0), Countdown(3), episodes=2).abs().sum() == 0
+
+
+def test_the_sink_scores_success_and_keeps_a_curve_that_a_resume_continues():
+    class Exp:
+        def __init__(self):
+            self.agent, self.t = Always(2, 1), 0
+
+    ev = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, episodes=3, final_episodes=5, success_return=2.0)
+    exp = Exp()
+    for t0 in range(0, 30, 5):
+        exp.t = t0 + 5
+        ev.on_steps(exp, t0, 5)
+    assert ev.curve_steps == [10, 20, 30]
+    ev.on_end(exp, "ok")
+    assert ev.results["final_greedy_return_per_run"] == [1.0, 2.0] and ev.results["final_greedy_return"] == 1.5
+    assert ev.results["final_greedy_success_per_run"] == [0.0, 1.0] and ev.results["env_steps"] == 30
+    saved = ev.arrays()
+    assert saved["eval_step"].tolist() == [10, 20, 30] and saved["eval_greedy_return"].shape == (2, 3)
+    again = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10)
+    again.load(saved, upto=20)
+    assert again.curve_steps == [10, 20]
+
+
+def test_an_interrupted_or_failed_run_reports_no_final_score():
+    ev = GreedyEvaluation(lambda: Countdown(1), seed=0, final_episodes=5)
+    exp = type("Exp", (), {"agent": Always(1, 1), "t": 7})()
+    ev.on_end(exp, "interrupted")
+    assert ev.results == {"env_steps": 7}
+
+
+@pytest.mark.parametrize("key, value", [("every", -1), ("episodes", 0), ("final_episodes", 1.5)])
+def test_bad_evaluation_settings_are_refused_by_name(key, value):
+    with pytest.raises(ValueError, match=rf"evaluate.{key} must be"):
+        GreedyEvaluation(lambda: Countdown(1), seed=0, **{key: value})
+
+
+def test_the_cli_writes_the_curve_and_the_final_greedy_scores(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "env=platform", "runs=2", "steps=200", "figure=false",
+                          "evaluate.every=100", "evaluate.episodes=5", "evaluate.final_episodes=10",
+                          "evaluate.success_return=0.99", f"hydra.run.dir={tmp_path}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["env_steps"] == 200 and len(s["final_greedy_return_per_run"]) == 2
+    assert s["final_greedy_return"] == pytest.approx(np.mean(s["final_greedy_return_per_run"]))
+    assert 0.0 <= s["final_greedy_success"] <= 1.0
+    d = np.load(tmp_path / "metrics.npz")
+    assert d["eval_step"].tolist() == [100, 200] and d["eval_greedy_return"].shape == (2, 2)

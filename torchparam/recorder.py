@@ -400,10 +400,13 @@ class DiskStorage(_RunMeans):
             spooled = self._file(name, first)
             for a, b in _blocks(saved.shape[1], first.numel() * first.element_size()):
                 block = saved[:, a:b]
-                self._put(spooled, np.ascontiguousarray(block.T), a)
-                chunk = torch.from_numpy(np.ascontiguousarray(block.swapaxes(0, 1))).to(device)
+                extents = _file_extents(block)  # a Fortran-ordered memmap: read from its file, not its pages
+                pieces = np.ascontiguousarray(block.T) if extents is None else \
+                    np.frombuffer(_read_extents(*extents), dtype=block.dtype).reshape(block.T.shape)
+                self._put(spooled, pieces, a)
+                chunk = torch.from_numpy(np.ascontiguousarray(pieces.T.swapaxes(0, 1))).to(device)
                 self._reduce_means(name, chunk, a)
-                del block, chunk
+                del block, pieces, chunk
             self.filled[name] = saved.shape[1]
             del saved
 
@@ -953,6 +956,21 @@ def _file_extents(array: np.ndarray) -> tuple[str, list[tuple[int, int]]] | None
             return None
         extents.append((int(array.offset) + piece.__array_interface__["data"][0] - start, piece.nbytes))
     return str(array.filename), extents
+
+
+def _read_extents(filename: str, extents: list[tuple[int, int]]) -> bytearray:
+    """The bytes of a file's extents, one after the other."""
+    out = bytearray(sum(size for _, size in extents))
+    view, at = memoryview(out), 0
+    with open(filename, "rb", buffering=0) as source:
+        for offset, size in extents:
+            source.seek(offset)
+            while size:
+                read = source.readinto(view[at:at + size])
+                if not read:
+                    raise OSError(f"{filename} ends before the recorded steps")
+                at, size = at + read, size - read
+    return out
 
 
 def _copy_extents(member: IO[bytes], array: np.ndarray, filename: str, extents: list[tuple[int, int]]) -> None:

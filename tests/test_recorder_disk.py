@@ -160,19 +160,21 @@ def test_means_are_the_nan_means_over_runs_of_the_full_arrays(tmp_path):
     assert "reward_q50" in mean.means(13)
 
 
-@pytest.mark.parametrize("saved_store, resumed_store", [("disk", "disk"), ("memory", "disk"), ("disk", "memory")])
-def test_the_first_steps_reloaded_into_either_storage_continue_identically(tmp_path, saved_store, resumed_store):
-    whole = Recorder(R, 20, chunk=4)
-    record(whole, 20)
+@pytest.mark.parametrize("saved_store, resumed_store, compress", [
+    ("disk", "disk", False), ("memory", "disk", False), ("disk", "memory", False), ("memory", "auto", True)])
+def test_the_first_steps_reloaded_into_either_storage_continue_identically(tmp_path, monkeypatch, saved_store,
+                                                                           resumed_store, compress):
     part = Recorder(R, 20, chunk=4, store=saved_store, spool_dir=tmp_path / "a")
     record(part, 7)
-    save_npz(tmp_path / "metrics.npz", part.arrays(7, copy=False))
+    save_npz(tmp_path / "metrics.npz", part.arrays(7, copy=False), compress=compress)
     state = part.state()
     part.close()
     steps = checkpoint.read_steps(tmp_path / "metrics.npz", 7, state["names"], set(state["shared"]))
-    assert isinstance(steps["w"], np.memmap) and steps.header("w") == ((R, 7, 2, 3), np.dtype(np.float32))
+    assert isinstance(steps["w"], np.memmap) != compress and steps.header("w") == ((R, 7, 2, 3), np.dtype(np.float32))
+    monkeypatch.setattr(recorder_module, "AUTO_DISK_BYTES", 0)  # auto: chosen from the saved shapes
     resumed = Recorder(R, 20, chunk=4, store=resumed_store, spool_dir=tmp_path / "b")
     resumed.load(steps, state["shared"], state=state)
+    assert isinstance(resumed.storage, FullStorage if resumed_store == "memory" else DiskStorage)
     record(resumed, 13, t0=7)
     again = Recorder(R, 20, chunk=4)  # the same steps without the reload (the random stream starts over at t0)
     record(again, 7)

@@ -28,6 +28,7 @@ metrics:               # what metrics.npz keeps
   quantiles_of: [engagement, reward, episode_return]   # ... of these quantities (each costs a sort per step)
   drop: []             # per-run quantities not kept at all, e.g. [theta, prob, q, ktd_q, ktd_cov_diag, ktd_sigma]
   compress: false      # zlib-compress metrics.npz (smaller, several times slower to write); numpy reads both
+  store: auto          # memory, disk (trajectories spooled to RUN_DIR/.metrics.spool while running), auto: disk above 1 GiB
 dashboard:
   points: 1000         # per-step means written to TensorBoard at most this many steps per tag (0: every step)
 sweep: {agent: {}, explorer: {}}   # e.g. +sweep.explorer.sigma=[5,10,19]: a grid on the run axis, `runs` runs per combination

@@ -26,6 +26,7 @@ from torchparam.recorder import Recorder
 from torchparam.sinks import METRICS, Artifacts, Checkpointer, Progress, TensorBoard
 
 ERROR = "error.txt"
+SPOOL = ".metrics.spool"
 
 
 class Interrupted(Exception):
@@ -40,12 +41,14 @@ class Interrupted(Exception):
         return f"python -m torchparam.run resume={self.out_dir} steps={self.steps}"
 
 
-def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None) -> Experiment:
+def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool_dir: Path | None = None) -> Experiment:
     """Compose environment, agent and explorer from a config (``cfg.runs`` runs on ``cfg.device``).
 
     Args:
         cfg: the composed run config.
         sinks: what watches the steps (default: the finite guard when ``check_finite``, else nothing).
+        spool_dir: where ``metrics.store=disk`` keeps the trajectories while the run goes (default: a
+            temporary folder).
     """
     check_run_config(cfg)
     if cfg.threads:
@@ -65,7 +68,8 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None) -> Ex
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
     recorder = Recorder(runs, int(cfg.steps), keep=cfg.metrics.keep, quantiles=list(cfg.metrics.quantiles),
-                        quantiles_of=list(cfg.metrics.quantiles_of), drop=list(cfg.metrics.drop))
+                        quantiles_of=list(cfg.metrics.quantiles_of), drop=list(cfg.metrics.drop),
+                        store=cfg.metrics.store, spool_dir=spool_dir)
     stepper = CompiledStepper(int(cfg.compile), env) if cfg.compile else EagerStepper()
     if sinks is None:
         sinks = [FiniteGuard()] if cfg.check_finite else []
@@ -107,9 +111,13 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
             run_dir = resume_dir(cfg.resume)
             state = load_checkpoint(run_dir / CHECKPOINT)
             cfg = resume_config(cfg, state, list(overrides))
-        exp = build_experiment(cfg)
+        exp = build_experiment(cfg, spool_dir=out_dir / SPOOL)
         if state is not None:
-            restore(exp, state, run_dir / METRICS)
+            try:
+                restore(exp, state, run_dir / METRICS)
+            except BaseException:
+                exp.recorder.close()  # a refused resume leaves no spool behind
+                raise
     except BaseException as error:
         if not resuming:
             write_failure(out_dir, error)
@@ -144,7 +152,10 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
         except BaseException as error:
             failure, status = error, "failed"
             write_failure(out_dir, error)
-        errors = exp.end(status)
+        try:
+            errors = exp.end(status)
+        finally:
+            exp.recorder.close()  # the spool of metrics.store=disk: metrics.npz holds it all now
     if failure is not None and not isinstance(failure, KeyboardInterrupt):
         raise failure
     if errors:

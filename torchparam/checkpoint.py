@@ -25,7 +25,7 @@ KEYS = ("format", "t", "config", "tb_written", "agent", "explorer", "env", "obs"
 #: config keys a resume may change (a key or a group of them): they steer the process and its outputs, not the
 #: numbers of the runs; the rest comes from the checkpointed config
 RESUMABLE_KEYS = ("steps", "progress", "flush_every", "figure", "checkpoint", "checkpoint_every", "resume",
-                  "dashboard", "metrics.compress")
+                  "dashboard", "metrics.compress", "metrics.store")
 
 
 def save_checkpoint(path: Path, exp: Any, config_yaml: str, tb_written: int) -> None:

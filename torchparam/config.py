@@ -230,6 +230,7 @@ class MetricsConfig:
     quantiles_of: List[str] = field(default_factory=lambda: ["engagement", "reward", "episode_return"])
     drop: List[str] = field(default_factory=list)
     compress: bool = False
+    store: str = "auto"
 
 
 @dataclass

@@ -39,13 +39,16 @@ def _mark_switches(ax, switches: Sequence[int]) -> None:
 RUN_FIGURE_NEEDS = ("action", "param", "theta", "prob", "beta", "sigma")
 
 
-def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
+def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = "",
+               means: Mapping[str, np.ndarray] | None = None):
     """A Figure-1-style picture of one run: engagement, parameters, action choice, exploration.
 
     Args:
         arrays: the contents of ``metrics.npz``.
         run: which run's parameters and choices to draw (engagement also shows the mean over runs).
         title: figure title.
+        means: per-step means over runs ``[1, T, ...]`` already at hand (``Recorder.means``), so the
+            large per-run arrays need not be read in full.
 
     Returns:
         A matplotlib figure.
@@ -60,8 +63,13 @@ def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
 
     ax = axes[0]
     label = "engagement" if "engagement" in arrays else "reward"
+    def mean_of(name: str) -> np.ndarray:
+        if means is not None and name in means:
+            return np.asarray(means[name][0])[: eng.shape[1]]
+        return np.nanmean(arrays[name], 0)
+
     if eng.shape[0] > 1:
-        mean, sd = np.nanmean(eng, 0), np.nanstd(eng, 0)
+        mean, sd = mean_of("engagement" if "engagement" in arrays else "reward"), np.nanstd(eng, 0)
         ax.fill_between(steps, mean - sd, mean + sd, color="C3", alpha=0.2, lw=0)
         ax.plot(steps, mean, color="C3", lw=1.2, label=f"mean of {eng.shape[0]} runs")
     ax.plot(steps, eng[run], color="k", lw=0.6, label=f"run {run}")
@@ -86,7 +94,7 @@ def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
     ax.legend(loc="upper right", fontsize=8, ncol=len(featured) + 1)
 
     ax = axes[2]
-    prob = np.nanmean(arrays["prob"], 0)
+    prob = mean_of("prob")
     for k in range(prob.shape[1]):
         lw, alpha = (1.5, 1.0) if k in featured else (0.7, 0.5)
         ax.plot(steps, prob[:, k], color=COLORS[k % len(COLORS)], lw=lw, alpha=alpha, label=f"a{k + 1}")
@@ -95,10 +103,11 @@ def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = ""):
     ax.legend(loc="upper right", fontsize=7, ncol=prob.shape[1])
 
     ax = axes[3]
-    ax.plot(steps, np.nanmean(arrays["beta"], 0), color="C0", lw=1.2)
+    ax.plot(steps, mean_of("beta"), color="C0", lw=1.2)
     ax.set_ylabel("beta", color="C0")
     ax2 = ax.twinx()
-    ax2.plot(steps, np.nanmean(arrays["sigma"].reshape(eng.shape[0], len(steps), -1)[..., 0], 0), color="C1", lw=1.2)
+    sigma = mean_of("sigma")
+    ax2.plot(steps, sigma.reshape(len(steps), -1)[:, 0], color="C1", lw=1.2)
     ax2.set_ylabel("sigma", color="C1")
     ax.set_xlabel("step")
     for a in axes:

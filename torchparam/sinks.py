@@ -132,7 +132,18 @@ class TensorBoard(Sink):
 
     def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
         if exp.t // self.every > t0 // self.every:
-            self._guarded(lambda: self.dashboard.write(exp.recorder.arrays(exp.t, copy=False), exp.t))
+            self._guarded(lambda: self.dashboard.write(self.means(exp), exp.t))
+
+    @staticmethod
+    def means(exp: Experiment) -> dict[str, Any]:
+        """Per-step means over runs ``[1, t, ...]`` of the float quantities: what TensorBoard shows.
+
+        The recorder keeps them as it goes, so no per-run array is read again (with
+        ``metrics.store=disk`` that would map the whole spool into memory).
+        """
+        floats = {name for name, a in exp.recorder.arrays(exp.t, copy=False).items()
+                  if np.issubdtype(a.dtype, np.floating)}
+        return {name: m for name, m in exp.recorder.means(exp.t).items() if name in floats}
 
     def on_end(self, exp: Experiment, status: str) -> None:
         try:
@@ -144,7 +155,7 @@ class TensorBoard(Sink):
         from torchparam import plots
 
         arrays = self.artifacts.arrays(exp)
-        self.dashboard.write(exp.recorder.arrays(exp.t, copy=False), exp.t)
+        self.dashboard.write(self.means(exp), exp.t)
         evaluation = self.artifacts.evaluation
         if evaluation is not None:
             for step, returns in zip(evaluation.curve_steps, evaluation.curve):
@@ -159,7 +170,7 @@ class TensorBoard(Sink):
         if self.figure and exp.t > 0 and missing:
             logging.getLogger("torchparam").warning("figure skipped: metrics.drop removed %s", missing)
         elif self.figure and exp.t > 0:
-            fig = plots.run_figure(arrays, title=self.title)
+            fig = plots.run_figure(arrays, title=self.title, means=exp.recorder.means(exp.t))
             self.dashboard.add_figure("figures/run", fig)
             plots.save(fig, self.artifacts.out_dir / "figures" / "run.png")
 

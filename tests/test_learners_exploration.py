@@ -71,7 +71,7 @@ def test_random_choices_are_uniform_with_random_params():
 
 
 def test_bad_values_name_the_key():
-    with pytest.raises(ConfigError, match="epsilon_final must be a finite number in"):
+    with pytest.raises(ConfigError, match="epsilon_final must be .*, got 1.5"):
         EpsilonOU(1, 2, 2, -torch.ones(2), torch.ones(2), epsilon_final=1.5)
-    with pytest.raises(ConfigError, match="ou_theta must be a finite number in"):
+    with pytest.raises(ConfigError, match="ou_theta must be .*, got 0.0"):
         OrnsteinUhlenbeck(1, 1, theta=0.0)

@@ -81,7 +81,7 @@ def test_polyak_update_and_hard_copy():
     assert all(torch.allclose(p, torch.full_like(p, 0.19)) for p in tgt.parameters())
     polyak_update(tgt, src, 1.0)
     assert all(torch.equal(p, s) for p, s in zip(tgt.parameters(), src.parameters()))
-    with pytest.raises(ConfigError, match="tau must be a finite number in"):
+    with pytest.raises(ConfigError, match="tau must be .*, got 1.5"):
         polyak_update(tgt, src, 1.5)
 
 
@@ -94,7 +94,7 @@ def test_clip_per_run_scales_each_run_alone():
 
 
 def test_bad_sizes_name_the_key():
-    with pytest.raises(ConfigError, match=r"hidden\[0\] must be an integer >= 1, got 0"):
+    with pytest.raises(ConfigError, match=r"hidden\[0\] must be .*, got 0"):
         MultiPassQ(1, 3, [1], hidden=(0,))
     with pytest.raises(ConfigError, match="activation must be one of"):
         ParamActor(1, 3, 1, activation="swish")

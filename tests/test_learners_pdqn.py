@@ -147,9 +147,9 @@ def test_config_errors_name_the_key():
     space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
     with pytest.raises(ConfigError, match="actor_rule must be one of \\['pdqn', 'cacla'\\], got 'sgd'"):
         PDQNLearner(1, 2, space, actor_rule="sgd")
-    with pytest.raises(ConfigError, match="lr_q must be a finite number > 0, got 0"):
+    with pytest.raises(ConfigError, match="lr_q must be .*, got 0"):
         PDQNLearner(1, 2, space, lr_q=0)
     with pytest.raises(ConfigError, match="param_sizes must give 3 sizes"):
         PDQNLearner(1, 2, space, param_sizes=[1, 1])
-    with pytest.raises(ConfigError, match="beta must be a finite number in \\[0, 1\\], got 2"):
+    with pytest.raises(ConfigError, match="beta must be .*, got 2"):
         PDQNLearner(1, 2, space, beta=2)

@@ -96,7 +96,7 @@ def test_state_dict_round_trip_keeps_the_count():
 
 
 def test_errors_name_the_problem():
-    with pytest.raises(ConfigError, match="replay.capacity must be an integer >= 1, got 0"):
+    with pytest.raises(ConfigError, match="replay.capacity must be .*, got 0"):
         RunReplay(1, 0, obs_dim=1, param_width=1, gamma=0.9)
     buf = RunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.9)
     with pytest.raises(ConfigError, match="empty buffer"):

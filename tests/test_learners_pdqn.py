@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
@@ -101,7 +103,8 @@ def test_runs_are_independent_bitwise(opts):
     _feed(b, 0, change_run1=True)
     assert a.updates == b.updates > 100
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
-        if pa.ndim == 0 or pa.shape[0] != 2 or name.startswith(("explorer.low", "explorer.high")):
+        shared = name.startswith(("explorer.low", "explorer.high"))  # [W] bounds, not per run
+        if not isinstance(pa, torch.Tensor) or pa.ndim == 0 or pa.shape[0] != 2 or shared:
             continue
         assert torch.equal(pa[0], pb[0]), name
     moved = [n for (n, pa), pb in zip(a.state_dict().items(), b.state_dict().values())
@@ -153,3 +156,18 @@ def test_config_errors_name_the_key():
         PDQNLearner(1, 2, space, param_sizes=[1, 1])
     with pytest.raises(ConfigError, match="beta must be .*, got 2"):
         PDQNLearner(1, 2, space, beta=2)
+
+
+def test_resume_from_state_dict_continues_identically():
+    """Weights, targets, replay, explorer, optimiser moments and the update count travel in ``state_dict``."""
+    a = _learner(2, gamma=0.9)
+    env = PeakTask(2)
+    _train(a, env, 120, seed=3)
+    b = _learner(2, gamma=0.9)
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    assert b.updates == a.updates and len(b.replay) == len(a.replay)
+    _train(a, env, 40, seed=4)
+    _train(b, env, 40, seed=4)
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
+        if isinstance(pa, torch.Tensor):
+            assert torch.equal(pa, pb), name

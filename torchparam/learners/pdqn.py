@@ -313,6 +313,16 @@ class PDQNLearner(nn.Module):
             polyak_update(self.actor_target, self.actor, 1.0)
         self.stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
 
+    def get_extra_state(self) -> dict:
+        """Saved in ``state_dict``: the update count and both optimisers' states (a checkpoint resumes exactly)."""
+        return {"updates": self.updates, "q_optimizer": self.q_optimizer.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.updates = int(state["updates"])
+        self.q_optimizer.load_state_dict(state["q_optimizer"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+
     @torch.no_grad()
     def set_initial_params(self, params: Tensor) -> None:
         """Start the actor at state-independent parameters ``[W]`` (MP-DQN's hand-crafted ``initialise_params``).

@@ -148,7 +148,7 @@ class ParamActorCritic(nn.Module):
         return obs if self.normalizer is None else self.normalizer(obs)
 
     def update(self, obs: Tensor, action: ParamAction, reward: Tensor, next_obs: Tensor, terminated: Tensor,
-               theta: Tensor | None = None, center: Tensor | None = None) -> Update:
+               theta: Tensor | None = None, center: Tensor | None = None, truncated: Tensor | None = None) -> Update:
         """One online update of Q-head, critic and actor from a transition (no bootstrap where terminated).
 
         When ``next_obs`` is ``obs`` itself (a single-state task hands back the same tensor), the
@@ -157,6 +157,8 @@ class ParamActorCritic(nn.Module):
         Args:
             theta: the actor's output at ``obs`` if already computed (saves a forward pass).
             center: ``theta`` of the executed actions ``[R, P]`` if already taken (``Decision.center``).
+            truncated: where a time limit cut the episode; the online update bootstraps through it
+                from ``next_obs`` anyway, so it is not needed (learners with returns use it).
         """
         rows = run_index(reward.shape[0], reward.device)
         same = next_obs is obs

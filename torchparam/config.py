@@ -63,6 +63,7 @@ class GymEnvConfig:
     vectorization: str = "sync"  # sync (one process) or async (a process per copy)
     seed: int | None = None  # copy i is reset with seed + i; null: drawn from the run's seed
     rescale: bool = False  # expose every parameter on [-1, 1] (mapped affinely to its Box)
+    scale_obs: bool = False  # map observation entries with finite bounds onto [-1, 1]
 
 
 @dataclass
@@ -120,6 +121,53 @@ class ActorCriticConfig:
     theta_bound: str = "none"  # tanh: squash theta(s) into each action's bounds
     actor_error: str = "td"  # q: scale the actor's step by the executed action's Q-learning error
     step: str = "plain"  # normalized: each step moves the output by alpha * error (stable for MLPs)
+
+
+@dataclass
+class PDQNAgentConfig:
+    """``agent=pdqn``: multi-pass P-DQN behind the loop (see :class:`torchparam.deep_agent.PDQNAgent`).
+
+    Defaults are MP-DQN's Platform settings (cycraig/MP-DQN ``run_platform_pdqn.py``).
+    """
+
+    _target_: str = "torchparam.deep_agent.PDQNAgent"
+    obs_low: List[float] | None = None  # observation bounds mapped to [-1, 1] (or env.scale_obs=true)
+    obs_high: List[float] | None = None
+    hidden: List[int] = field(default_factory=lambda: [128])  # Q-head hidden layers
+    actor_hidden: List[int] = field(default_factory=lambda: [128])  # actor hidden layers
+    activation: str = "relu"
+    multipass: bool = True  # MP-DQN's K passes (false: P-DQN's single pass)
+    gamma: float = 0.9
+    batch_size: int = 128
+    replay_capacity: int = 10000
+    learning_starts: int = 500  # transitions stored before the first update
+    updates_per_step: int = 1
+    n_step: int = 1  # n-step targets
+    beta: float = 0.0  # weight of the Monte-Carlo return in the target (MP-DQN's mix)
+    lr_q: float = 0.001
+    lr_actor: float = 0.0001
+    optimizer: str = "adam"  # adam or sgd
+    loss: str = "mse"  # mse or huber
+    target_update: str = "polyak"  # polyak (tau_q, tau_actor) or hard (every target_period updates)
+    tau_q: float = 0.1
+    tau_actor: float = 0.001
+    target_period: int = 1000
+    clip_grad: float = 10.0  # per-run gradient norm bound (0: none)
+    actor_rule: str = "pdqn"  # pdqn: ascend sum_k Q(s, k, x(s)); cacla: toward better executed parameters
+    inverting_gradients: bool = True
+
+
+@dataclass
+class EpsilonOUExplorerConfig:
+    """``explorer=epsilon_ou``: MP-DQN's exploration (see :class:`torchparam.explore.epsilon_ou.EpsilonOUExplorer`)."""
+
+    _target_: str = "torchparam.explore.epsilon_ou.EpsilonOUExplorer"
+    epsilon_initial: float = 1.0
+    epsilon_final: float = 0.01
+    epsilon_episodes: int = 1000  # episodes of the linear schedule, per run
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.0001
+    random_params: bool = False  # uniform parameters on random choices
 
 
 @dataclass
@@ -293,6 +341,8 @@ SCHEMAS = [
     ("explorer", "meta_state", MetaStateExplorerConfig),
     ("explorer", "kalman", KalmanExplorerConfig),
     ("explorer", "epsilon", EpsilonExplorerConfig),
+    ("agent", "pdqn", PDQNAgentConfig),
+    ("explorer", "epsilon_ou", EpsilonOUExplorerConfig),
 ]
 
 

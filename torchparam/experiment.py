@@ -197,7 +197,7 @@ def transition(agent: ParamActorCritic, explorer: ExplorationModule, env: Tensor
     explorer.observe(Transition(obs, decision.action, result.reward, result.next_obs,
                                 result.terminated, result.truncated))
     update = agent.update(obs, decision.action, result.reward, result.next_obs, result.terminated, theta=theta,
-                          center=decision.center)
+                          center=decision.center, truncated=result.truncated)
     one = env.space.num_params == 1
     return result.obs, {
         **result.info,

@@ -39,13 +39,15 @@ class ParamActionSpace:
         low: lower bounds, ``[K, P]``.
         high: upper bounds, ``[K, P]``; must exceed ``low`` everywhere.
         grid: optional 1-D tensor of allowed parameter values (shared by all actions).
+        sizes: how many of the P slots each action uses (default: all P), for learners that keep
+            one vector of every action's real parameters (P-DQN).
 
     >>> space = ParamActionSpace.uniform(6, 1, -100.0, 100.0)
     >>> space.num_actions, space.num_params
     (6, 1)
     """
 
-    def __init__(self, low: Tensor, high: Tensor, grid: Tensor | None = None):
+    def __init__(self, low: Tensor, high: Tensor, grid: Tensor | None = None, sizes: Sequence[int] | None = None):
         low = torch.as_tensor(low, dtype=torch.float32)
         high = torch.as_tensor(high, dtype=torch.float32)
         if low.ndim != 2 or low.shape != high.shape:
@@ -61,6 +63,11 @@ class ParamActionSpace:
                 raise ConfigError(f"ParamActionSpace: grid needs at least 2 points, got {grid.numel()}")
             grid = grid.sort().values
         self.low, self.high, self.grid = low, high, grid
+        k, p = low.shape
+        self.sizes = [p] * k if sizes is None else [integer(f"ParamActionSpace: sizes[{i}]", n, ge=0, le=p)
+                                                    for i, n in enumerate(sizes)]
+        if len(self.sizes) != k:
+            raise ConfigError(f"ParamActionSpace: sizes must give one number per action ({k}), got {list(sizes or [])}")
         #: ``(low, high)`` as numbers when every action shares them (clipping is then one clamp), else None
         self.shared_bounds = ((float(low.flatten()[0]), float(high.flatten()[0]))
                               if bool((low == low.flatten()[0]).all() & (high == high.flatten()[0]).all()) else None)
@@ -88,7 +95,7 @@ class ParamActionSpace:
 
     def to(self, device: torch.device | str) -> ParamActionSpace:
         grid = None if self.grid is None else self.grid.to(device)
-        return ParamActionSpace(self.low.to(device), self.high.to(device), grid)
+        return ParamActionSpace(self.low.to(device), self.high.to(device), grid, self.sizes)
 
     def bounds_of(self, action: Tensor) -> tuple[Tensor, Tensor]:
         """Bounds of the chosen actions, each ``[R, P]``."""

@@ -78,7 +78,7 @@ class ActionLayout:
         for k, box in enumerate(self.boxes):
             low[k, : self.sizes[k]] = torch.as_tensor(box.low, dtype=torch.float32)
             high[k, : self.sizes[k]] = torch.as_tensor(box.high, dtype=torch.float32)
-        self.param_space = ParamActionSpace(low, high)
+        self.param_space = ParamActionSpace(low, high, sizes=self.sizes)
 
     def to_gym(self, action: np.ndarray, param: np.ndarray) -> Any:
         """The batched Gymnasium action of R environments (``action [R]`` int, ``param [R, P]`` float).
@@ -160,7 +160,7 @@ class ScaledParams(TensorEnv):
                              "continuous parameters")
         self.env, self.runs, self.obs_dim = env, env.runs, env.obs_dim
         self._low, self._high = env.space.low, env.space.high
-        self.space = ParamActionSpace(-torch.ones_like(self._low), torch.ones_like(self._high))
+        self.space = ParamActionSpace(-torch.ones_like(self._low), torch.ones_like(self._high), sizes=env.space.sizes)
 
     def native(self, action: Tensor, param: Tensor) -> Tensor:
         """The wrapped env's parameters of ``param`` given on ``[-1, 1]`` (clipped into the bounds)."""
@@ -207,6 +207,8 @@ class GymAdapter(TensorEnv):
         vectorization: ``"sync"`` (one process) or ``"async"`` (one process per copy).
         seed: base seed of the copies, or ``None`` (drawn from the generator).
         rescale: expose every parameter on ``[-1, 1]`` (mapped affinely to the box).
+        scale_obs: map every observation entry with finite bounds affinely onto ``[-1, 1]`` (MP-DQN's
+            ``ScaledStateWrapper``); entries without finite bounds pass as they are.
         device: where the tensors live.
 
     Raises:
@@ -220,12 +222,13 @@ class GymAdapter(TensorEnv):
 
     def __init__(self, runs: int, *, id: str = "torchparam/Platform-v0", make_kwargs: Mapping[str, Any] | None = None,
                  max_episode_steps: int | None = None, vectorization: str = "sync", seed: int | None = None,
-                 rescale: bool = False, device: str | torch.device = "cpu"):
+                 rescale: bool = False, scale_obs: bool = False, device: str | torch.device = "cpu"):
         runs = integer("runs", runs, ge=1)
         vectorization = choice("env.vectorization", vectorization, VECTORIZATIONS)
         max_episode_steps = optional(Number(integer=True, ge=1), "env.max_episode_steps", max_episode_steps)
         seed = optional(Number(integer=True, ge=0), "env.seed", seed)
         rescale = flag("env.rescale", rescale)
+        scale_obs = flag("env.scale_obs", scale_obs)
         if not isinstance(id, str) or not id.strip():
             raise ConfigError(f"env.id must be a Gymnasium environment id (a non-empty string), got {id!r}")
         if make_kwargs is not None and not (isinstance(make_kwargs, Mapping)
@@ -243,12 +246,22 @@ class GymAdapter(TensorEnv):
             self.obs_layout = ObservationLayout(probe.observation_space)
         finally:
             probe.close()
+        self._obs_scale: np.ndarray | None = None
+        self._obs_shift: np.ndarray | None = None
+        if scale_obs:
+            flat = cast(spaces.Box, spaces.flatten_space(self.obs_layout.space))  # a Box: ObservationLayout checked
+            low, high = np.asarray(flat.low, np.float64), np.asarray(flat.high, np.float64)
+            bounded = np.isfinite(low) & np.isfinite(high) & (high > low)
+            span = np.where(bounded, high - low, 2.0)
+            self._obs_scale = np.where(bounded, 2.0 / span, 1.0).astype(np.float32)
+            self._obs_shift = np.where(bounded, -1.0 - 2.0 * low / span, 0.0).astype(np.float32)
         self.runs, self.id, self.seed = runs, id, seed
         self.device = torch.device(device)
         self.obs_dim = self.obs_layout.dim
         self.native_space = self.layout.param_space.to(self.device)
         self.rescale = bool(rescale)
-        self.space = (ParamActionSpace(-torch.ones_like(self.native_space.low), torch.ones_like(self.native_space.high))
+        self.space = (ParamActionSpace(-torch.ones_like(self.native_space.low), torch.ones_like(self.native_space.high),
+                                       sizes=self.native_space.sizes)
                       if self.rescale else self.native_space)
         fns: list[Callable[[], gymnasium.Env]] = [lambda: gymnasium.make(id, **kwargs) for _ in range(runs)]
         vector = SyncVectorEnv if vectorization == "sync" else AsyncVectorEnv
@@ -260,6 +273,12 @@ class GymAdapter(TensorEnv):
     def _tensor(self, array: np.ndarray) -> Tensor:
         return torch.as_tensor(np.asarray(array, dtype=np.float32), device=self.device)
 
+    def _obs(self, array: np.ndarray) -> Tensor:
+        """Observations ``[R, S]`` as tensors, scaled onto ``[-1, 1]`` with ``scale_obs``."""
+        if self._obs_scale is not None and self._obs_shift is not None:
+            array = np.asarray(array, dtype=np.float32) * self._obs_scale + self._obs_shift
+        return self._tensor(array)
+
     def reset(self, generator: torch.Generator | None = None) -> Tensor:
         """Reset every copy (copy i with seed ``seed + i``); returns ``[R, S]`` observations."""
         seed = self.seed
@@ -269,7 +288,7 @@ class GymAdapter(TensorEnv):
         self._return.zero_()
         self._length.zero_()
         self._started = True
-        return self._tensor(self.obs_layout(obs, self.runs))
+        return self._obs(self.obs_layout(obs, self.runs))
 
     def native(self, action: Tensor, param: Tensor) -> Tensor:
         """The environment's parameters of ``param`` (identity unless ``rescale``)."""
@@ -307,8 +326,8 @@ class GymAdapter(TensorEnv):
         self._length.masked_fill_(done_t, 0)
         dev = self.device
         return StepResult(
-            self._tensor(obs), reward_t.to(dev, torch.float32), torch.as_tensor(terminated, device=dev),
-            torch.as_tensor(truncated, device=dev), self._tensor(next_obs),
+            self._obs(obs), reward_t.to(dev, torch.float32), torch.as_tensor(terminated, device=dev),
+            torch.as_tensor(truncated, device=dev), self._obs(next_obs),
             {"episode_return": ep_return.to(dev, torch.float32), "episode_length": ep_length.to(dev)},
         )
 

@@ -1,0 +1,117 @@
+"""The deep learner behind the loop's agent interface: multi-pass P-DQN that acts through any explorer."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import torch
+from torch import Tensor, nn
+
+from torchparam.agent import Update
+from torchparam.checks import Number
+from torchparam.errors import ConfigError
+from torchparam.explore.base import Decision, ExplorationModule
+from torchparam.functional import run_index
+from torchparam.learners import PDQNLearner, Transition
+from torchparam.spaces import ParamAction, ParamActionSpace
+
+
+class PDQNAgent(nn.Module):
+    """Multi-pass P-DQN (:class:`~torchparam.learners.PDQNLearner`) as the loop's agent, exploring through an explorer.
+
+    It offers what :class:`~torchparam.agent.ParamActorCritic` offers the loop (``act``, ``update``,
+    ``greedy``, checkpointable state), so ``python -m torchparam.run agent=pdqn`` runs it with the
+    same sinks, checkpoints, sweeps and dashboards, and with any exploration module: MP-DQN's
+    epsilon-greedy + OU (``explorer=epsilon_ou``), the paper's meta-learning (``explorer=meta``,
+    ``meta_state``) or fixed softmax/Gaussian noise (``explorer=fixed``). The explorer sees
+    ``Q(s, k, x_k(s))`` of the multi-pass head and the actor's parameters ``x(s)`` as theta; each
+    transition goes to the run's replay memory and every step makes ``updates_per_step`` minibatch
+    updates (none before ``learning_starts``).
+
+    Args:
+        runs: R.
+        obs_dim: S.
+        space: the action space (``space.sizes``: how many parameters each action uses).
+        generator: the source of the initial weights.
+        obs_low, obs_high: observation bounds mapped to [-1, 1] (null: observations as they come).
+        **learner: the keywords of :class:`~torchparam.learners.PDQNLearner` (its own exploration
+            keywords are not used: the explorer explores).
+    """
+
+    #: no per-run hyper-parameter buffers: the learner's settings are shared by all runs
+    HPARAMS: ClassVar[dict[str, Number]] = {}
+
+    def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, generator: torch.Generator | None = None,
+                 obs_low: Sequence[float] | None = None, obs_high: Sequence[float] | None = None, **learner: Any):
+        super().__init__()
+        unused = sorted(set(learner) & {"epsilon_initial", "epsilon_final", "epsilon_episodes", "ou_theta", "ou_sigma",
+                                        "random_params"})
+        if unused:
+            raise ConfigError(f"agent: {unused} are the explorer's settings here (explorer=epsilon_ou)")
+        bounds: dict[str, Any] = {}
+        if obs_low is not None or obs_high is not None:
+            if obs_low is None or obs_high is None or len(obs_low) != obs_dim or len(obs_high) != obs_dim:
+                raise ConfigError(f"agent.obs_low and agent.obs_high must both be lists of {obs_dim} numbers, "
+                                  f"got {obs_low!r} and {obs_high!r}")
+            bounds = {"obs_low": torch.tensor(obs_low), "obs_high": torch.tensor(obs_high)}
+        sizes = getattr(space, "sizes", None)
+        self.learner = PDQNLearner(runs, obs_dim, space, param_sizes=sizes, generator=generator, **bounds, **learner)
+        self.space, self.runs = space, runs
+        self._scratch: tuple[Tensor, Tensor] | None = None
+        self._generator: torch.Generator | None = None  # the loop's, handed to act: minibatches draw from it
+
+    def check_hparams(self) -> None:
+        """Nothing per run to check (the learner checks its settings when built)."""
+
+    def _decide(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``q [R, K]``, the all-actions parameters ``[R, W]`` and theta ``[R, K, P]`` of the actor at ``obs``."""
+        lr = self.learner
+        s = lr.scale_obs(obs).unsqueeze(1)
+        params = lr.actor(s)
+        q = lr.q_values(lr.q, s, params)[:, 0]
+        params = params[:, 0].clamp(min=lr.param_low, max=lr.param_high)
+        k = self.space.num_actions
+        gathered = params[:, lr.slot_index]  # [R, K, P]
+        theta = torch.where(lr.slot_used, gathered, lr.pad_value.to(params.dtype).expand(params.shape[0], k, -1))
+        return q, params, theta
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, explorer: ExplorationModule, generator: torch.Generator | None
+            ) -> tuple[Decision, Tensor]:
+        """Choose through the explorer; returns the decision and theta ``[R, K, P]``."""
+        q, params, theta = self._decide(obs)
+        self.learner.last_params.copy_(params)
+        self._scratch = (q, params)
+        self._generator = generator if isinstance(generator, torch.Generator) else None
+        return explorer.act(obs, q, theta, self.space, generator), theta
+
+    @torch.no_grad()
+    def greedy(self, obs: Tensor) -> ParamAction:
+        """``argmax_k Q(s, k, x_k(s))`` with the actor's parameters, clipped: no noise, nothing learned."""
+        q, _, theta = self._decide(obs)
+        action = q.argmax(dim=1)
+        return ParamAction(action, self.space.clip(action, theta[run_index(obs.shape[0], obs.device), action]))
+
+    def update(self, obs: Tensor, action: ParamAction, reward: Tensor, next_obs: Tensor, terminated: Tensor,
+               theta: Tensor | None = None, center: Tensor | None = None, truncated: Tensor | None = None) -> Update:
+        """Store the transition, make the minibatch updates; the executed action's TD error and values, for logs."""
+        truncated = torch.zeros_like(terminated) if truncated is None else truncated
+        lr = self.learner
+        with torch.no_grad():
+            q, _ = self._scratch if self._scratch is not None else self._decide(obs)[:2]
+            q_sa = q[run_index(reward.shape[0], reward.device), action.action]
+            s_next = lr.scale_obs(next_obs).unsqueeze(1)
+            next_q = lr.q_values(lr.q, s_next, lr.actor(s_next))[:, 0].amax(-1)
+            td = reward + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
+        lr.observe(Transition(obs, action.action, action.param, reward, next_obs, terminated, truncated))
+        with torch.enable_grad():
+            lr.update(self._generator)
+        self._scratch = None
+        return Update(td_error=td, q_error=td, q=q, value=q.amax(-1))
+
+    def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:  # type: ignore[override]
+        return {"learner": self.learner.state_dict()}
+
+    def load_state_dict(self, state: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
+        return self.learner.load_state_dict(state["learner"], strict=strict)

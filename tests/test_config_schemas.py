@@ -43,6 +43,11 @@ def test_schema_fields_equal_constructor_keywords_and_defaults(group, name, sche
     target = target_of(schema)
     params = inspect.signature(target).parameters
     accepted = {k: p for k, p in params.items() if k not in RUNTIME[group] and p.kind is not p.VAR_KEYWORD}
+    forwarded = getattr(target, "FORWARDS_TO", None)  # **kwargs handed on to another class (agent=pdqn)
+    if forwarded is not None:
+        skip = {*RUNTIME[group], *target.NOT_FORWARDED}
+        accepted = {**{k: p for k, p in inspect.signature(forwarded).parameters.items()
+                       if k not in skip and p.kind is not p.VAR_KEYWORD}, **accepted}
     fields = {f.name: f for f in dataclasses.fields(schema) if f.name != "_target_"}
     assert set(fields) == set(accepted), f"{group}/{name}: schema {sorted(fields)} vs constructor {sorted(accepted)}"
     for key, f in fields.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -41,12 +42,16 @@ class PDQNAgent(nn.Module):
 
     #: no per-run hyper-parameter buffers: the learner's settings are shared by all runs
     HPARAMS: ClassVar[dict[str, Number]] = {}
+    #: where ``**learner`` goes, and the keywords of it this class sets itself or leaves to the explorer
+    FORWARDS_TO: ClassVar[type] = PDQNLearner
+    NOT_FORWARDED: ClassVar[tuple[str, ...]] = ("param_sizes", "obs_low", "obs_high", "epsilon_initial",
+                                                "epsilon_final", "epsilon_episodes", "ou_theta", "ou_sigma",
+                                                "random_params")
 
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, generator: torch.Generator | None = None,
                  obs_low: Sequence[float] | None = None, obs_high: Sequence[float] | None = None, **learner: Any):
         super().__init__()
-        unused = sorted(set(learner) & {"epsilon_initial", "epsilon_final", "epsilon_episodes", "ou_theta", "ou_sigma",
-                                        "random_params"})
+        unused = sorted(set(learner) & set(self.NOT_FORWARDED[3:]))
         if unused:
             raise ConfigError(f"agent: {unused} are the explorer's settings here (explorer=epsilon_ou)")
         bounds: dict[str, Any] = {}
@@ -114,4 +119,6 @@ class PDQNAgent(nn.Module):
         return {"learner": self.learner.state_dict()}
 
     def load_state_dict(self, state: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
-        return self.learner.load_state_dict(state["learner"], strict=strict)
+        # a copy: torch.optim keeps the loaded step counters as they are, and another live agent's
+        # would then be shared with this one (they advance in place)
+        return self.learner.load_state_dict(copy.deepcopy(state["learner"]), strict=strict)

@@ -1,0 +1,100 @@
+"""agent=pdqn: the multi-pass P-DQN learner behind the loop's agent interface."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import torchparam.run  # noqa: F401  (registers schemas and resolvers)
+from torchparam.app import build_experiment
+from torchparam.deep_agent import PDQNAgent
+from torchparam.errors import ConfigError
+from torchparam.explore import FixedExplorer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def platform_experiment(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=bench_platform", "runs=2", "steps=300", "progress=false",
+                                           "agent.learning_starts=128", "agent.batch_size=32", *overrides])
+    return build_experiment(cfg)
+
+
+def test_it_steps_in_the_loop_and_learns_from_its_replay():
+    exp = platform_experiment()
+    before = [p.clone() for p in exp.agent.learner.q.parameters()]
+    while exp.t < 200:
+        exp.step()
+    assert len(exp.agent.learner.replay) == 200 and exp.agent.learner.updates == 200 - 128 + 1
+    assert any(not torch.equal(a, b) for a, b in zip(before, exp.agent.learner.q.parameters()))
+    arrays = exp.recorder.arrays(exp.t)
+    assert arrays["q"].shape == (2, 200, 3) and arrays["explore_epsilon"].shape == (2, 200)
+
+
+def test_greedy_takes_the_best_action_with_the_actors_parameters():
+    exp = platform_experiment()
+    obs = exp.env.reset(torch.Generator().manual_seed(0))
+    agent: PDQNAgent = exp.agent
+    q, _, theta = agent._decide(obs)
+    action = agent.greedy(obs)
+    assert torch.equal(action.action, q.argmax(1))
+    assert torch.equal(action.param, theta[torch.arange(2), action.action])
+
+
+def test_its_state_dict_continues_the_learning_exactly():
+    a = platform_experiment()
+    while a.t < 150:
+        a.step()
+    b = platform_experiment()
+    b.agent.load_state_dict(a.agent.state_dict())
+    b.explorer.load_state_dict(a.explorer.state_dict())
+    b.generator.set_state(a.generator.get_state())
+    obs = a.env.reset(torch.Generator().manual_seed(5))
+    for exp in (a, b):
+        exp.obs = obs.clone()
+        exp.env.reset(torch.Generator().manual_seed(5))
+    for _ in range(20):
+        a.step()
+        b.step()
+    for pa, pb in zip(a.agent.learner.state_dict().values(), b.agent.learner.state_dict().values()):
+        if isinstance(pa, torch.Tensor):
+            assert torch.equal(pa, pb)
+
+
+def test_the_paper_explorers_drive_it_too():
+    exp = platform_experiment("explorer=fixed", "explorer.sigma=0.2")
+    assert isinstance(exp.explorer, FixedExplorer)
+    while exp.t < 140:
+        exp.step()
+    assert exp.recorder.arrays(exp.t)["sigma"][:, -1].tolist() == pytest.approx([0.2, 0.2])
+
+
+def test_exploration_settings_belong_to_the_explorer():
+    from torchparam.spaces import ParamActionSpace
+
+    with pytest.raises(ConfigError, match=r"\['epsilon_final'\] are the explorer's settings"):
+        PDQNAgent(1, 4, ParamActionSpace.uniform(2, 1, -1, 1), epsilon_final=0.1)
+
+
+def test_the_preset_writes_final_greedy_scores(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "experiment=bench_platform", "runs=2", "steps=400",
+                          "agent.learning_starts=128", "evaluate.every=200", "evaluate.final_episodes=20",
+                          f"hydra.run.dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["env_steps"] == 400 and len(s["final_greedy_return_per_run"]) == 2 and "final_greedy_success" in s
+
+
+@pytest.mark.slow
+def test_the_platform_preset_learns_from_scratch(tmp_path):
+    """8,000 steps of 2 runs: greedy return >= 0.9 (the preset's 30,000 reach 0.95+, docs/BENCHMARKS.md)."""
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "experiment=bench_platform", "runs=2", "seed=3",
+                          "steps=8000", "evaluate.every=0", "evaluate.final_episodes=200", f"hydra.run.dir={tmp_path}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "summary.json").read_text())["final_greedy_return"] >= 0.9

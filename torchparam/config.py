@@ -133,6 +133,7 @@ class PDQNAgentConfig:
     _target_: str = "torchparam.deep_agent.PDQNAgent"
     obs_low: List[float] | None = None  # observation bounds mapped to [-1, 1] (or env.scale_obs=true)
     obs_high: List[float] | None = None
+    reward_scale: float = 1.0  # factor on rewards before they are learned from (MP-DQN's Goal: 0.02)
     hidden: List[int] = field(default_factory=lambda: [128])  # Q-head hidden layers
     actor_hidden: List[int] = field(default_factory=lambda: [128])  # actor hidden layers
     activation: str = "relu"

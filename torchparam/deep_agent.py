@@ -10,7 +10,7 @@ import torch
 from torch import Tensor, nn
 
 from torchparam.agent import Update
-from torchparam.checks import Number
+from torchparam.checks import Number, number
 from torchparam.errors import ConfigError
 from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import run_index
@@ -36,6 +36,8 @@ class PDQNAgent(nn.Module):
         space: the action space (``space.sizes``: how many parameters each action uses).
         generator: the source of the initial weights.
         obs_low, obs_high: observation bounds mapped to [-1, 1] (null: observations as they come).
+        reward_scale: the factor on rewards before they are learned from (MP-DQN's Goal: 1/50); the
+            recorded rewards and returns stay the task's own.
         **learner: the keywords of :class:`~torchparam.learners.PDQNLearner` (its own exploration
             keywords are not used: the explorer explores).
     """
@@ -44,14 +46,15 @@ class PDQNAgent(nn.Module):
     HPARAMS: ClassVar[dict[str, Number]] = {}
     #: where ``**learner`` goes, and the keywords of it this class sets itself or leaves to the explorer
     FORWARDS_TO: ClassVar[type] = PDQNLearner
-    NOT_FORWARDED: ClassVar[tuple[str, ...]] = ("param_sizes", "obs_low", "obs_high", "epsilon_initial",
+    NOT_FORWARDED: ClassVar[tuple[str, ...]] = ("param_sizes", "obs_low", "obs_high", "reward_scale", "epsilon_initial",
                                                 "epsilon_final", "epsilon_episodes", "ou_theta", "ou_sigma",
                                                 "random_params")
 
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, generator: torch.Generator | None = None,
-                 obs_low: Sequence[float] | None = None, obs_high: Sequence[float] | None = None, **learner: Any):
+                 obs_low: Sequence[float] | None = None, obs_high: Sequence[float] | None = None,
+                 reward_scale: float = 1.0, **learner: Any):
         super().__init__()
-        unused = sorted(set(learner) & set(self.NOT_FORWARDED[3:]))
+        unused = sorted(set(learner) & set(self.NOT_FORWARDED[4:]))
         if unused:
             raise ConfigError(f"agent: {unused} are the explorer's settings here (explorer=epsilon_ou)")
         bounds: dict[str, Any] = {}
@@ -63,6 +66,7 @@ class PDQNAgent(nn.Module):
         sizes = getattr(space, "sizes", None)
         self.learner = PDQNLearner(runs, obs_dim, space, param_sizes=sizes, generator=generator, **bounds, **learner)
         self.space, self.runs = space, runs
+        self.reward_scale = number("agent.reward_scale", reward_scale, gt=0)
         self._scratch: tuple[Tensor, Tensor] | None = None
         self._generator: torch.Generator | None = None  # the loop's, handed to act: minibatches draw from it
 
@@ -109,7 +113,8 @@ class PDQNAgent(nn.Module):
             s_next = lr.scale_obs(next_obs).unsqueeze(1)
             next_q = lr.q_values(lr.q, s_next, lr.actor(s_next))[:, 0].amax(-1)
             td = reward + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
-        lr.observe(Transition(obs, action.action, action.param, reward, next_obs, terminated, truncated))
+        learned = reward * self.reward_scale if self.reward_scale != 1.0 else reward
+        lr.observe(Transition(obs, action.action, action.param, learned, next_obs, terminated, truncated))
         with torch.enable_grad():
             lr.update(self._generator)
         self._scratch = None

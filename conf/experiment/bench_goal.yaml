@@ -1,0 +1,35 @@
+# @package _global_
+# The library's best agent on Robot Soccer Goal: multi-pass P-DQN with MP-DQN's Goal settings
+# (cycraig/MP-DQN run_goal_pdqn.py: gamma 0.95, replay 20,000, learning from 128 transitions, Q lr 1e-3,
+# actor lr 1e-5, clip 1, 256 hidden units, rewards / 50, the 17 scaled features), learned from scratch;
+# at the end every run plays 1000 greedy episodes (final_greedy_success: the fraction that score).
+#   python -m torchparam.run experiment=bench_goal runs=3 seed=0
+defaults:
+  - override /env: gym
+  - override /agent: pdqn
+  - override /explorer: epsilon_ou
+
+env:
+  id: torchparam/Goal-v0
+  make_kwargs: {scale: true, extra_features: true}   # MP-DQN's observation: 17 values on [-1, 1]
+  rescale: true      # parameters on [-1, 1]
+agent:
+  hidden: [256]
+  actor_hidden: [256]
+  gamma: 0.95
+  replay_capacity: 20000
+  learning_starts: 128
+  lr_actor: 0.00001
+  tau_q: 0.1
+  tau_actor: 0.001
+  clip_grad: 1.0
+  reward_scale: 0.02
+runs: 3
+steps: 300000        # per run, the benchmark's budget
+flush_every: 5000
+figure: false
+evaluate:
+  every: 25000
+  episodes: 50
+  final_episodes: 1000
+  success_return: 50   # a goal pays +50

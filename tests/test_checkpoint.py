@@ -127,7 +127,7 @@ def compose_config(*overrides):
 
 
 def build(steps, *overrides):
-    from torchparam.loop import build_experiment
+    from torchparam.app import build_experiment
 
     return build_experiment(compose_config(f"steps={steps}", *overrides))
 

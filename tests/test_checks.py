@@ -214,7 +214,7 @@ def test_core_modules_import_no_app():
             "import torchparam.filters.ktd, torchparam.functional, torchparam.nets, torchparam.spaces\n"
             "app = ('hydra', 'omegaconf', 'tensorboard', 'matplotlib')\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in app\n"
-            "      or m in ('torchparam.config', 'torchparam.recorder', 'torchparam.loop')))\n")
+            "      or m in ('torchparam.config', 'torchparam.recorder', 'torchparam.app')))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"

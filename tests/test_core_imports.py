@@ -12,7 +12,7 @@ CORE = ("torchparam", "torchparam.spaces", "torchparam.functional", "torchparam.
         "torchparam.explore", "torchparam.envs", "torchparam.filters", "torchparam.errors", "torchparam.checks")
 #: What the core must not pull in: the app's libraries and modules, and Gymnasium (loaded when asked for).
 APP = ("hydra", "omegaconf", "tensorboard", "matplotlib", "torchparam.config", "torchparam.recorder",
-       "torchparam.loop", "torchparam.dashboard", "gymnasium")
+       "torchparam.app", "torchparam.dashboard", "gymnasium")
 
 
 def run_python(code: str) -> subprocess.CompletedProcess:

@@ -46,9 +46,14 @@ class Stepper(Protocol):
 class EagerStepper:
     """One step per call, op by op (the default)."""
 
+    def __init__(self) -> None:
+        self._scheduled: tuple[object, bool] | None = None  # (env, is it a ScheduledTask): checked once
+
     def __call__(self, exp: Experiment) -> int:
-        if isinstance(exp.env, ScheduledTask):
-            a_star, mu_star = exp.env.optimal(exp.t)
+        if self._scheduled is None or self._scheduled[0] is not exp.env:
+            self._scheduled = (exp.env, isinstance(exp.env, ScheduledTask))  # a Protocol check costs ~10 us
+        if self._scheduled[1]:
+            a_star, mu_star = cast(ScheduledTask, exp.env).optimal(exp.t)
             exp.recorder.record_shared(exp.t, {"optimal_action": a_star, "optimal_param": float(mu_star)})
         exp.obs, values = transition(exp.agent, exp.explorer, exp.env, exp.obs, exp.generator)
         exp.recorder.record(exp.t, values)
@@ -82,16 +87,16 @@ class CompiledStepper:
 
     def __call__(self, exp: Experiment) -> int:
         k, t0, env = self.k, exp.t, exp.env
-        assert isinstance(env, ScheduledTask)
+        task = cast(ScheduledTask, env)  # checked in the constructor
         if t0 % k or t0 + k > exp.steps:
             return self.eager(exp)
         if self._plan is None:  # which random tensors a step draws: a dry run on copies
             agent, explorer, scratch = copy.deepcopy((exp.agent, exp.explorer, env))
             plan = Drawn(None)
-            transition(agent, explorer, scratch, exp.obs, plan, env.optimal(t0))
+            transition(agent, explorer, scratch, exp.obs, plan, task.optimal(t0))
             self._plan = plan.asked
             copy_derived(explorer, exp.explorer)  # the values it derived from its buffers
-        optimal = [env.optimal(t) for t in range(t0, t0 + k)]
+        optimal = [task.optimal(t) for t in range(t0, t0 + k)]
         for t, (a_star, mu_star) in enumerate(optimal, start=t0):
             exp.recorder.record_shared(t, {"optimal_action": a_star, "optimal_param": float(mu_star)})
         device = exp.obs.device
@@ -99,7 +104,7 @@ class CompiledStepper:
         mu_stars = torch.tensor([float(m) for _, m in optimal], device=device)
         draws = Drawn.ahead(self._plan, k, exp.generator)
         exp.obs, chunks = self._compiled(exp.agent, exp.explorer, env, exp.obs, draws, a_stars, mu_stars)
-        env.advance(k)  # respond() leaves the task's clock to its caller
+        task.advance(k)  # respond() leaves the task's clock to its caller
         exp.recorder.record_chunk(t0, chunks)
         exp.t += k
         return k
@@ -192,8 +197,7 @@ def transition(agent: ParamActorCritic, explorer: ExplorationModule, env: Tensor
     if optimal is None:
         result = env.step(decision.action, source)
     else:
-        assert isinstance(env, ScheduledTask)
-        result = env.respond(decision.action, *optimal)
+        result = cast(ScheduledTask, env).respond(decision.action, *optimal)
     explorer.observe(Transition(obs, decision.action, result.reward, result.next_obs,
                                 result.terminated, result.truncated))
     update = agent.update(obs, decision.action, result.reward, result.next_obs, result.terminated, theta=theta,

@@ -99,6 +99,7 @@ class FullStorage(_RunMeans):
         super().__init__()
         self.runs, self.steps = runs, steps
         self.data: dict[str, Tensor] = {}
+        self._means_done = 0  # steps whose means over runs are reduced (lazily, see means())
 
     def write(self, name: str, column: list[Tensor], t0: int) -> Tensor:
         """Stack one quantity's pending steps into its buffer; the written ``[n, R, ...]`` view."""
@@ -114,9 +115,17 @@ class FullStorage(_RunMeans):
         """Every step is kept: the shared values need no bookkeeping."""
 
     def reduce(self, chunks: dict[str, Tensor], t0: int, stop: int) -> None:
-        """The buffers already hold the chunks: only their means over runs (of every written step)."""
-        for name, chunk in chunks.items():
-            self._reduce_means(name, chunk, t0)
+        """The buffers already hold the chunks: their means are taken when asked (:meth:`means`), off the step loop."""
+
+    def means(self, upto: int) -> dict[str, Tensor]:
+        """Reduce the steps not reduced yet from the buffers, then the first ``upto`` steps (views)."""
+        done = self._means_done
+        if upto > done:
+            for name, buf in self.data.items():
+                for a, b in _blocks(upto - done, buf[0].numel() * buf.element_size()):
+                    self._reduce_means(name, buf[done + a:done + b], done + a)
+            self._means_done = upto
+        return super().means(upto)
 
     def views(self, upto: int) -> dict[str, Tensor]:
         """The first ``upto`` steps, run-major ``[R, upto, ...]`` (views)."""
@@ -136,14 +145,12 @@ class FullStorage(_RunMeans):
     def load(self, arrays: Mapping[str, Tensor | np.ndarray], state: Mapping[str, Any],
              device: torch.device | str) -> None:
         """Refill the buffers (and the means) from saved run-major arrays ``[R, t, ...]``, one at a time."""
-        self.data, self.mean = {}, {}
+        self.data, self.mean, self._means_done = {}, {}, 0
         for name in arrays:
             saved = _tensor(arrays[name])
             if saved.shape[1]:
                 buf = self._buffer(name, saved[:, 0].to(device))
                 buf[:saved.shape[1]] = saved.transpose(0, 1).to(device)
-                for a, b in _blocks(saved.shape[1], buf[0].numel() * buf.element_size()):
-                    self._reduce_means(name, buf[a:b], a)
             del saved
 
     def _buffer(self, name: str, value: Tensor) -> Tensor:
@@ -752,7 +759,8 @@ class Recorder:
 
         Every per-run quantity as one "mean run" ``[1, upto, ...]`` and the shared values ``[upto, ...]``
         (copies): what a dashboard or a figure of means needs, without reading the per-run arrays.
-        With ``keep="all"`` the means are reduced from each chunk as it is written (floats: the mean
+        With ``keep="all"`` the means are reduced from the buffers when first asked (in memory) or from
+        each chunk as it is written (on disk) (floats: the mean
         of the non-NaN values, ``np.nanmean(x, axis=0)`` in the same dtype up to the order of the
         additions; integers and booleans: float32 means); with ``keep="mean"`` they are its own arrays
         (its quantiles included).

@@ -1,7 +1,9 @@
 # @package _global_
-# The library's best agent on Platform: multi-pass P-DQN with MP-DQN's exploration and settings,
-# learned from scratch, R seeds in lockstep; at the end every run plays 1000 greedy episodes on its
-# own evaluation copy (summary.json: final_greedy_return, final_greedy_success). docs/BENCHMARKS.md.
+# The library's best agent on Platform: multi-pass P-DQN with MP-DQN's settings, learned from scratch,
+# R seeds in lockstep; MP-DQN's epsilon-greedy with uniform parameters on random choices and OU noise
+# of 0.1 (MP-DQN's own 1e-4 leaves parameter exploration to the actor's drift: explorer.random_params=false
+# explorer.ou_sigma=0.0001). At the end every run plays 1000 greedy episodes on its own evaluation copy
+# (summary.json: final_greedy_return, final_greedy_success). docs/BENCHMARKS.md.
 #   python -m torchparam.run experiment=bench_platform runs=3 seed=0
 defaults:
   - override /env: gym
@@ -12,6 +14,9 @@ env:
   id: torchparam/Platform-v0
   rescale: true      # parameters on [-1, 1]
   scale_obs: true    # observations on [-1, 1]
+explorer:
+  random_params: true
+  ou_sigma: 0.1
 runs: 3
 steps: 30000         # per run, warm-up included (the budget of the benchmark is 200,000)
 flush_every: 1000

@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 import torchparam.run  # noqa: F401  (registers schemas and resolvers)
-from torchparam.config import SCHEMAS, build
+from torchparam.config import SCHEMAS, VARIANTS, build
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 #: arguments the loop hands over at run time, per group (not config keys)
@@ -35,7 +35,18 @@ def compose_group(group, name):
 def test_every_shipped_group_file_has_a_schema_and_every_schema_a_file():
     for group in RUNTIME:
         files = {p.stem for p in (CONF / group).glob("*.yaml")}
-        assert files == {n for g, n, _ in SCHEMAS if g == group}, group
+        assert files == {n for g, n, _ in SCHEMAS if g == group} | {n for g, n, _ in VARIANTS if g == group}, group
+
+
+@pytest.mark.parametrize("group, name, option", VARIANTS, ids=[f"{g}/{n}" for g, n, _ in VARIANTS])
+def test_a_variant_composes_against_its_options_schema_and_builds(group, name, option):
+    schema = next(s for g, n, s in SCHEMAS if (g, n) == (group, option))
+    cfg = compose_group(group, name)
+    assert cfg[group]._target_ == schema._target_
+    assert set(cfg[group].keys()) == {f.name for f in dataclasses.fields(schema)}
+    assert cfg[group] != compose_group(group, option)[group], "a variant changes some value"
+    if group == "explorer":
+        assert type(build(cfg.explorer, runs=2, num_actions=3, num_params=1)) is target_of(schema)
 
 
 @pytest.mark.parametrize("group, name, schema", SCHEMAS, ids=[f"{g}/{n}" for g, n, _ in SCHEMAS])

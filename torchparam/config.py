@@ -347,6 +347,13 @@ SCHEMAS = [
 ]
 
 
+#: (group, name, option): YAML files that use option's schema with other values (task-tuned settings);
+#: every other group file holds only its schema's defaults.
+VARIANTS = [
+    ("explorer", "epsilon_ou_uniform", "epsilon_ou"),
+]
+
+
 def register_configs() -> None:
     """Register every schema in Hydra's ConfigStore (safe to call more than once)."""
     cs = ConfigStore.instance()

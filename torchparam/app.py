@@ -257,7 +257,7 @@ class StopOnSignal:
     (for a step that hangs); the previous checkpoint is then kept.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.received: int | None = None
         self.previous: dict[int, Any] | None = None
 

@@ -59,8 +59,8 @@ def test_fixed_beta_must_be_finite(beta):
 def test_meta_state_refuses_tables_that_cannot_fit_in_memory():
     """``explorer=meta_state explorer.states=100000000 runs=2`` allocated until the kernel killed the process."""
     with pytest.raises(ConfigError, match=r"^explorer.states=100000000000 needs 21800.0 GB for the memories of 2 runs "
-                                          r"x 100000000000 states x 6 actions, more than the [0-9.]+ GB of memory "
-                                          r"available"):
+                                          r"x 100000000000 states x 6 actions, more than the [0-9.]+ GB allowed, "
+                                          r"half of the [0-9.]+ GB of memory available"):
         MetaStateExplorer(2, 6, 1, states=10**11)
     assert MetaStateExplorer.table_bytes(2, 10**8, 6) == 2 * 10**8 * 109
 
@@ -68,7 +68,8 @@ def test_meta_state_refuses_tables_that_cannot_fit_in_memory():
 def test_kalman_refuses_filters_that_cannot_fit_in_memory():
     with pytest.raises(ConfigError, match=r"^explorer.states=10000 needs 172.8 GB for the Kalman filters of 2 runs "
                                           r"over 10000 states x 6 actions \(60000 values: covariance and sigma points\)"
-                                          r", more than the [0-9.]+ GB of memory available"):
+                                          r", more than the [0-9.]+ GB allowed, half of the [0-9.]+ GB of memory "
+                                          r"available"):
         KalmanExplorer(2, 6, 1, states=10**4)
 
 

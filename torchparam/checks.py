@@ -223,6 +223,10 @@ def available_memory() -> int | None:
     return min(found) if found else physical_memory()
 
 
+#: a state table may take at most 1 / MEMORY_SHARE of the memory available when it is built
+MEMORY_SHARE = 2
+
+
 def check_fits_memory(key: str, value: Any, nbytes: int, what: str, limit: int | None = None) -> None:
     """Refuse a setting whose tables (``nbytes``) cannot fit in memory, before anything is allocated.
 
@@ -233,7 +237,8 @@ def check_fits_memory(key: str, value: Any, nbytes: int, what: str, limit: int |
         value: its value, for the message.
         nbytes: bytes the tables would take.
         what: what they are, for the message (``"the memories of 2 runs x 16 states x 6 actions"``).
-        limit: bytes allowed; default :func:`available_memory` (no check where it is unknown).
+        limit: bytes allowed; default half of :func:`available_memory` (the rest of the run, its
+            recorder and its temporaries, needs the other half; no check where it is unknown).
 
     >>> check_fits_memory("explorer.states", 10**9, 24 * 10**9, "tables", limit=16 * 10**9)
     Traceback (most recent call last):
@@ -241,8 +246,10 @@ def check_fits_memory(key: str, value: Any, nbytes: int, what: str, limit: int |
     torchparam.errors.ConfigError: explorer.states=1000000000 needs 24.0 GB for tables, more than the limit of 16.0 GB
     """
     if limit is None:
-        limit, total = available_memory(), physical_memory()
-        name = "the {} GB of memory available" + (f" (this machine has {total / 1e9:.1f} GB)" if total else "")
+        available, total = available_memory(), physical_memory()
+        limit = None if available is None else available // MEMORY_SHARE
+        name = ("the {} GB allowed, half of the " + (f"{available / 1e9:.1f}" if available else "?")
+                + " GB of memory available" + (f" (this machine has {total / 1e9:.1f} GB)" if total else ""))
     else:
         name = "the limit of {} GB"
     if limit is not None and nbytes > limit:

@@ -136,7 +136,8 @@ def test_check_fits_memory_refuses_with_the_size_and_the_limit():
                                           r"of 1.0 GB$"):
         check_fits_memory("explorer.states", 100, 2 * 10**9, "the tables", limit=10**9)
     with pytest.raises(ConfigError, match=r"needs [0-9.]+ GB for the tables, more than the [0-9.]+ GB allowed, "
-                                          r"half of the [0-9.]+ GB of memory available \(this machine has [0-9.]+ GB\)$"):
+                                          r"half of the [0-9.]+ GB of memory available "
+                                          r"\(this machine has [0-9.]+ GB\)$"):
         check_fits_memory("explorer.states", 10**12, 10**30, "the tables")
 
 

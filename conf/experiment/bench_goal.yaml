@@ -7,7 +7,8 @@
 defaults:
   - override /env: gym
   - override /agent: pdqn
-  - override /explorer: epsilon_ou
+  - override /explorer: epsilon_ou_uniform   # uniform parameters on random choices (from scratch, the actor's
+                                              # middle-of-range kick-to (20, 20) always leaves the pitch)
 
 env:
   id: torchparam/Goal-v0

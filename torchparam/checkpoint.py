@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import pickle
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
@@ -14,7 +13,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchparam.errors import CheckpointError, ConfigError, OutputError
+from torchparam.atomic import write_atomically
+from torchparam.errors import CheckpointError, ConfigError
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.npz"
@@ -59,19 +59,7 @@ def save_checkpoint(path: Path, exp: Any, config_yaml: str, tb_written: int) -> 
         "generator": exp.generator.get_state(),
         "recorder": exp.recorder.state(),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        try:
-            with open(tmp, "wb") as f:
-                torch.save(state, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-    except OSError as error:
-        raise OutputError(f"cannot write {path}: {error.strerror or error}") from error
+    write_atomically(path, lambda f: torch.save(state, f))
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:

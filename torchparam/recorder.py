@@ -19,7 +19,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchparam.errors import ConfigError, OutputError
+from torchparam.atomic import write_atomically
+from torchparam.errors import ConfigError
 
 #: Quantities the summary is computed from: ``metrics.drop`` may not drop them.
 NEEDED = ("reward", "engagement", "episode_return", "episode_length")
@@ -912,20 +913,7 @@ def save_npz(path: Path, arrays: Mapping[str, np.ndarray], compress: bool = Fals
         OutputError: naming the file, when it cannot be written (a full disk, a read-only folder); no
             temporary file is left behind, and an older file at ``path`` is kept.
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        try:
-            with open(tmp, "wb") as f:
-                _write_npz(f, arrays, compress)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-    except OSError as error:
-        raise OutputError(f"cannot write {path}: {error.strerror or error}") from error
+    write_atomically(Path(path), lambda f: _write_npz(f, arrays, compress))
 
 
 def _write_npz(f: IO[bytes], arrays: Mapping[str, np.ndarray], compress: bool) -> None:

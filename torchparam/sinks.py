@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from torchparam import summary as summaries
+from torchparam.atomic import write_atomically
 from torchparam.checkpoint import CHECKPOINT, save_checkpoint
 from torchparam.errors import OutputError
 from torchparam.experiment import Experiment, Sink
@@ -29,13 +30,7 @@ SUMMARY = "summary.json"
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write ``data`` as JSON atomically; an OSError becomes an :class:`OutputError` naming the file."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(json.dumps(data, indent=2))
-        tmp.replace(path)
-    except OSError as error:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"could not write {path}: {error.strerror or error}") from error
+    write_atomically(path, lambda f: f.write(json.dumps(data, indent=2).encode()), sync=False)
 
 
 class Artifacts(Sink):

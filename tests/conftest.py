@@ -35,3 +35,12 @@ def _ieee_subnormals():
     """build_experiment sets flush_denormal process-wide; leave every test as IEEE arithmetic found it."""
     yield
     torch.set_flush_denormal(False)
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread for a test with small tensors (several threads only contend on a shared machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -8,14 +8,7 @@ import torch
 from torchparam.errors import ConfigError
 from torchparam.learners.exploration import EpsilonOU, OrnsteinUhlenbeck
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (the sizes here are small; several threads only contend)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_ou_stationary_variance_and_autocorrelation():

@@ -8,14 +8,7 @@ import torch
 from torchparam.errors import ConfigError
 from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, per_run_norm, polyak_update
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (the sizes here are small; several threads only contend)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _q(sizes=(1, 2, 1), runs=2, hidden=(16, 8)):

@@ -12,14 +12,7 @@ from torchparam.errors import ConfigError
 from torchparam.learners import PDQNLearner, Transition, evaluate_greedy
 from torchparam.spaces import ParamActionSpace
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (the sizes here are small; several threads only contend)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 SMALL = dict(hidden=(32,), actor_hidden=(32,), batch_size=32, replay_capacity=500, learning_starts=32)
 

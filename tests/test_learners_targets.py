@@ -15,14 +15,7 @@ from torchparam.learners.targets import (
     n_step_return,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (the sizes here are small; several threads only contend)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 F, T = False, True
 

@@ -126,7 +126,8 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
     if resuming:
         record_resume(out_dir, cfg, overrides)
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
-    dashboard = make_dashboard(cfg, exp, out_dir, first=state is None, written=exp.t)
+    dashboard = make_dashboard(exp, out_dir, points=int(cfg.dashboard.points),
+                               config_yaml=config_yaml if state is None else None, written=exp.t)
     evaluation = make_evaluation(cfg, exp, run_dir / METRICS if state is not None else None)
     artifacts = Artifacts(out_dir, describe(cfg), int(cfg.runs), compress=bool(cfg.metrics.compress),
                           evaluation=evaluation)
@@ -182,16 +183,15 @@ def make_evaluation(cfg: DictConfig, exp: Experiment, metrics: Path | None) -> G
     return evaluation
 
 
-def make_dashboard(cfg: DictConfig, exp: Experiment, out_dir: Path, first: bool, written: int) -> Any:
-    """The TensorBoard writer of a run (the config text once, at the run's first start)."""
+def make_dashboard(exp: Experiment, out_dir: Path, points: int, config_yaml: str | None, written: int) -> Any:
+    """The TensorBoard writer of a run; ``config_yaml`` (given at the run's first start only) goes in as text."""
     from torchparam.dashboard import Dashboard
 
     tags = {stat_name(tag): tag for tag in exp.explorer.stats()}
     try:
-        dashboard = Dashboard(out_dir / "tb", exp.env.space.num_actions, steps=exp.steps,
-                              points=int(cfg.dashboard.points), tags=tags)
-        if first:
-            dashboard.add_config(OmegaConf.to_yaml(cfg, resolve=True))
+        dashboard = Dashboard(out_dir / "tb", exp.env.space.num_actions, steps=exp.steps, points=points, tags=tags)
+        if config_yaml is not None:
+            dashboard.add_config(config_yaml)
     except OSError as error:
         raise OutputError(f"could not write TensorBoard files under {out_dir / 'tb'}: {error.strerror or error}") \
             from error

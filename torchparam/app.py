@@ -15,6 +15,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchparam import sweep
+from torchparam.allocator import keep_freed_memory
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
 from torchparam.config import build, check_run_config, to_container
 from torchparam.errors import CheckpointError, OutputError
@@ -56,6 +57,7 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
     # Softmax probabilities of confident runs fall below 1.2e-38 (a quarter of them for meta at
     # R=1000) and subnormal arithmetic is slow on x86; flushing changes no action (docs/PERFORMANCE.md)
     torch.set_flush_denormal(bool(cfg.flush_denormal))
+    keep_freed_memory()  # deep updates: freed activations stay in the heap (torchparam/allocator.py)
     device = torch.device(cfg.device)
     generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
     grid = sweep.grid(to_container(cfg.sweep))

@@ -140,10 +140,12 @@ class MultiPassQ(nn.Module):
         passes = (params.unsqueeze(2) * self.pass_mask).reshape(runs, batch * k, -1)  # pass k keeps x_k
         h = (base.unsqueeze(2) + self.param_in(passes).view(runs, batch, k, -1)).view(runs, batch * k, -1)
         h = self._trunk(h).view(runs, batch, k, -1)
-        # output k of pass k only: q[r, b, k] = h[r, b, k] . w_out[r, :, k] + bias[r, k]
+        # output k of pass k only: q[r, b, k] = h[r, b, k] . w_out[r, :, k] + bias[r, k]; all K outputs of
+        # every pass and then the diagonal, because one batched matmul is cheaper than the einsum's copies
         bias = self.out.bias
         assert bias is not None  # the output layer is built with a bias
-        return torch.einsum("rbkh,rhk->rbk", h, self.out.weight) + bias.unsqueeze(1)
+        every = torch.matmul(h.view(runs, batch * k, -1), self.out.weight).view(runs, batch, k, k)
+        return every.diagonal(dim1=2, dim2=3) + bias.unsqueeze(1)
 
     def chosen(self, obs: Tensor, params: Tensor, action: Tensor) -> Tensor:
         """``[R, B]`` Q(s, a, x_a) of one action per sample (``action [R, B]``): only pass a is run.

@@ -98,3 +98,12 @@ def test_the_platform_preset_learns_from_scratch(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "summary.json").read_text())["final_greedy_return"] >= 0.9
+
+
+def test_the_shared_mode_runs_in_the_loop_with_one_set_of_weights():
+    exp = platform_experiment("agent.shared=true")
+    for _ in range(300):
+        exp.step()
+    learner = exp.agent.learner
+    assert learner.shared and learner.q.state_in.weight.shape[0] == 1 and learner.updates > 0
+    assert exp.agent.greedy(torch.zeros(2, exp.env.obs_dim)).action.shape == (2,)

@@ -64,3 +64,15 @@ def test_its_state_is_in_buffers_and_bad_settings_are_refused():
                         ({"random_params": "yes"}, "explorer.random_params")):
         with pytest.raises(ValueError, match=key):
             EpsilonOUExplorer(2, 3, 1, **kwargs)
+
+
+def test_epsilon_can_fall_per_step_instead():
+    """Goal's one-step episodes would end a per-episode schedule after its first thousand steps."""
+    ex = EpsilonOUExplorer(2, 3, 1, epsilon_initial=1.0, epsilon_final=0.2, epsilon_episodes=2, epsilon_steps=8)
+    for _ in range(4):
+        ended(ex, [True, False])  # episodes end in run 0 only: the step schedule does not care
+    assert ex.epsilon_now().tolist() == pytest.approx([0.6, 0.6])  # 1 + (0.2 - 1) * 4 / 8
+    for _ in range(10):
+        ended(ex, [False, False])
+    assert ex.epsilon_now().tolist() == pytest.approx([0.2, 0.2])
+    assert "steps" in dict(ex.named_buffers())  # checkpointed with the rest

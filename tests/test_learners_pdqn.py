@@ -164,3 +164,35 @@ def test_resume_from_state_dict_continues_identically():
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
         if isinstance(pa, torch.Tensor):
             assert torch.equal(pa, pb), name
+
+
+def test_shared_mode_is_one_learner_fed_by_every_copy():
+    """R environment copies, one set of weights: it learns the task from all their transitions."""
+    learner = _learner(4, shared=True, batch_size=32)
+    assert learner.q.state_in.weight.shape[0] == 1 and learner.actor.out.weight.shape[0] == 1
+    assert learner.replay.obs.shape[0] == 4  # a stream per copy
+    _train(learner, PeakTask(4), 400)
+    assert learner.updates > 350
+    act = learner.act(torch.ones(4, 2), explore=False)
+    assert act.action.tolist() == [1, 1, 1, 1] and (act.param[:, 0] - 0.5).abs().max() < 0.15
+    assert learner.stats["q_loss"].shape == (4,)
+
+
+def test_shared_mode_pools_every_streams_share_into_one_minibatch():
+    learner = _learner(4, shared=True, batch_size=10, learning_starts=10)
+    seen = []
+    learner.replay.sample = lambda n, g=None, _sample=learner.replay.sample: seen.append(n) or _sample(n, g)
+    _feed_peak = PeakTask(4)
+    _train(learner, _feed_peak, 12)
+    assert set(seen) == {3}  # ceil(10 / 4) per stream: a minibatch of 12
+    with pytest.raises(ConfigError, match="shared must be true or false, got 1"):
+        _learner(2, shared=1)
+
+
+def test_prioritized_replay_learns_the_task_and_keeps_priorities_per_run():
+    learner = _learner(2, prioritized=True)
+    _train(learner, PeakTask(2), 400)
+    act = learner.act(torch.ones(2, 2), explore=False)
+    assert act.action.tolist() == [1, 1] and (act.param[:, 0] - 0.5).abs().max() < 0.15
+    held = learner.replay.priority[:, :len(learner.replay)]
+    assert held.shape == (2, 400) and not torch.equal(held[0], held[1]) and bool((held > 0).all())

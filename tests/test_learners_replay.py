@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchparam.errors import ConfigError
-from torchparam.learners.replay import RunReplay, Transition
+from torchparam.learners.replay import PrioritizedRunReplay, RunReplay, Transition
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -94,3 +94,27 @@ def test_errors_name_the_problem():
     buf = RunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.9)
     with pytest.raises(ConfigError, match="empty buffer"):
         buf.sample(4)
+
+
+def test_prioritized_draws_follow_the_priorities_and_weigh_them_back():
+    buf = PrioritizedRunReplay(2, 4, obs_dim=3, param_width=2, gamma=0.9, alpha=0.5, beta=1.0, eps=1e-9)
+    for i in range(6):  # 6 written, the last 4 (rewards 2..5, slots 2, 3, 0, 1) held
+        _add(buf, float(i))
+    b = buf.sample(4, torch.Generator().manual_seed(0))
+    assert torch.equal(b.weight, torch.ones(2, 4))  # all at the largest priority so far, 1: uniform
+    # priorities 1, 4, 9, 16 for the rewards 2, 3, 4, 5 in run 0; alpha 0.5: draws in proportion 1:2:3:4
+    slots_of_reward = torch.tensor([[2, 3, 0, 1], [2, 3, 0, 1]])
+    buf.update_priorities(slots_of_reward, torch.tensor([[1.0, 4.0, 9.0, 16.0], [1.0, 1.0, 1.0, 1.0]]))
+    b = buf.sample(40_000, torch.Generator().manual_seed(1))
+    freq = torch.stack([(b.reward[0] == v).float().mean() for v in (2.0, 3.0, 4.0, 5.0)])
+    torch.testing.assert_close(freq, torch.tensor([0.1, 0.2, 0.3, 0.4]), atol=0.01, rtol=0)  # sd 0.0025
+    assert torch.equal(b.obs[..., 0], b.reward)  # rows stay paired with their n-step targets
+    # (N P(i))^-1 / max: P = 0.1 ... 0.4, so 1/(4 P) / (1/(4 * 0.1)) = 0.1 / P
+    want = {2.0: 1.0, 3.0: 0.5, 4.0: 1 / 3, 5.0: 0.25}
+    for v, w in want.items():
+        torch.testing.assert_close(b.weight[0][b.reward[0] == v], torch.full_like(b.weight[0][b.reward[0] == v], w))
+    assert (b.weight[1] == 1).all()  # run 1's priorities are equal
+    _add(buf, 6.0)  # a new transition gets the run's largest priority so far
+    assert torch.equal(buf.priority[:, 2], buf.max_priority) and buf.max_priority.tolist() == pytest.approx([16, 1])
+    with pytest.raises(ConfigError, match="priority_beta must be .*, got 2"):
+        PrioritizedRunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.9, beta=2)

@@ -134,6 +134,7 @@ class PDQNAgentConfig:
     obs_low: List[float] | None = None  # observation bounds mapped to [-1, 1] (or env.scale_obs=true)
     obs_high: List[float] | None = None
     reward_scale: float = 1.0  # factor on rewards before they are learned from (MP-DQN's Goal: 0.02)
+    prior: str | None = None  # hand-crafted starting actor (torchparam/learners/priors.py); null: from scratch
     hidden: List[int] = field(default_factory=lambda: [128])  # Q-head hidden layers
     actor_hidden: List[int] = field(default_factory=lambda: [128])  # actor hidden layers
     activation: str = "relu"
@@ -143,6 +144,7 @@ class PDQNAgentConfig:
     replay_capacity: int = 10000
     learning_starts: int = 500  # transitions stored before the first update
     updates_per_step: int = 1
+    update_every: int = 1  # update on every n-th step only (2 halves the cost of learning)
     n_step: int = 1  # n-step targets
     beta: float = 0.0  # weight of the Monte-Carlo return in the target (MP-DQN's mix)
     lr_q: float = 0.001
@@ -156,6 +158,10 @@ class PDQNAgentConfig:
     clip_grad: float = 10.0  # per-run gradient norm bound (0: none)
     actor_rule: str = "pdqn"  # pdqn: ascend sum_k Q(s, k, x(s)); cacla: toward better executed parameters
     inverting_gradients: bool = True
+    shared: bool = False  # one learner fed by the R environment copies (else R independent learners)
+    prioritized: bool = False  # proportional prioritized replay (Schaul et al. 2016) instead of uniform
+    priority_alpha: float = 0.6  # its skew (0: uniform)
+    priority_beta: float = 0.4  # its importance-sampling exponent
 
 
 @dataclass
@@ -166,6 +172,7 @@ class EpsilonOUExplorerConfig:
     epsilon_initial: float = 1.0
     epsilon_final: float = 0.01
     epsilon_episodes: int = 1000  # episodes of the linear schedule, per run
+    epsilon_steps: int = 0  # > 0: the schedule runs over this many steps per run instead
     ou_theta: float = 0.15
     ou_sigma: float = 0.0001
     random_params: bool = False  # uniform parameters on random choices

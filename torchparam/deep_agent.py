@@ -14,7 +14,7 @@ from torchparam.checks import Number, number
 from torchparam.errors import ConfigError
 from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import run_index
-from torchparam.learners import PDQNLearner, Transition
+from torchparam.learners import PDQNLearner, Transition, priors
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 
@@ -38,6 +38,8 @@ class PDQNAgent(nn.Module):
         obs_low, obs_high: observation bounds mapped to [-1, 1] (null: observations as they come).
         reward_scale: the factor on rewards before they are learned from (MP-DQN's Goal: 1/50); the
             recorded rewards and returns stay the task's own.
+        prior: start the actor from a hand-crafted policy of :mod:`torchparam.learners.priors`
+            (``mpdqn_goal``, ``mpdqn_platform``; null: from scratch).
         **learner: the keywords of :class:`~torchparam.learners.PDQNLearner` (its own exploration
             keywords are not used: the explorer explores).
     """
@@ -46,15 +48,16 @@ class PDQNAgent(nn.Module):
     HPARAMS: ClassVar[dict[str, Number]] = {}
     #: where ``**learner`` goes, and the keywords of it this class sets itself or leaves to the explorer
     FORWARDS_TO: ClassVar[type] = PDQNLearner
-    NOT_FORWARDED: ClassVar[tuple[str, ...]] = ("param_sizes", "obs_low", "obs_high", "reward_scale", "epsilon_initial",
+    NOT_FORWARDED: ClassVar[tuple[str, ...]] = ("param_sizes", "obs_low", "obs_high", "reward_scale", "prior",
+                                                "epsilon_initial",
                                                 "epsilon_final", "epsilon_episodes", "ou_theta", "ou_sigma",
                                                 "random_params")
 
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, generator: torch.Generator | None = None,
                  obs_low: Sequence[float] | None = None, obs_high: Sequence[float] | None = None,
-                 reward_scale: float = 1.0, **learner: Any):
+                 reward_scale: float = 1.0, prior: str | None = None, **learner: Any):
         super().__init__()
-        unused = sorted(set(learner) & set(self.NOT_FORWARDED[4:]))
+        unused = sorted(set(learner) & set(self.NOT_FORWARDED[5:]))
         if unused:
             raise ConfigError(f"agent: {unused} are the explorer's settings here (explorer=epsilon_ou)")
         bounds: dict[str, Any] = {}
@@ -67,6 +70,9 @@ class PDQNAgent(nn.Module):
         self.learner = PDQNLearner(runs, obs_dim, space, param_sizes=sizes, generator=generator, **bounds, **learner)
         self.space, self.runs = space, runs
         self.reward_scale = number("agent.reward_scale", reward_scale, gt=0)
+        if prior is not None:
+            weight, bias = priors.prior(prior, obs_dim, self.learner.last_params.shape[1])
+            self.learner.set_initial_params(bias, weight)
         self._scratch: tuple[Tensor, Tensor] | None = None
         self._generator: torch.Generator | None = None  # the loop's, handed to act: minibatches draw from it
 
@@ -76,10 +82,10 @@ class PDQNAgent(nn.Module):
     def _decide(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``q [R, K]``, the all-actions parameters ``[R, W]`` and theta ``[R, K, P]`` of the actor at ``obs``."""
         lr = self.learner
-        s = lr.scale_obs(obs).unsqueeze(1)
+        s = lr.to_nets(lr.scale_obs(obs))
         params = lr.actor(s)
-        q = lr.q_values(lr.q, s, params)[:, 0]
-        params = params[:, 0].clamp(min=lr.param_low, max=lr.param_high)
+        q = lr.from_nets(lr.q_values(lr.q, s, params))
+        params = lr.from_nets(params).clamp(min=lr.param_low, max=lr.param_high)
         k = self.space.num_actions
         gathered = params[:, lr.slot_index]  # [R, K, P]
         theta = torch.where(lr.slot_used, gathered, lr.pad_value.to(params.dtype).expand(params.shape[0], k, -1))
@@ -110,8 +116,8 @@ class PDQNAgent(nn.Module):
         with torch.no_grad():
             q, _ = self._scratch if self._scratch is not None else self._decide(obs)[:2]
             q_sa = q[run_index(reward.shape[0], reward.device), action.action]
-            s_next = lr.scale_obs(next_obs).unsqueeze(1)
-            next_q = lr.q_values(lr.q, s_next, lr.actor(s_next))[:, 0].amax(-1)
+            s_next = lr.to_nets(lr.scale_obs(next_obs))
+            next_q = lr.from_nets(lr.q_values(lr.q, s_next, lr.actor(s_next))).amax(-1)
             td = reward + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
         learned = reward * self.reward_scale if self.reward_scale != 1.0 else reward
         lr.observe(Transition(obs, action.action, action.param, learned, next_obs, terminated, truncated))

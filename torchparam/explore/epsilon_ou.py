@@ -20,7 +20,9 @@ class EpsilonOUExplorer(ExplorationModule):
     ``agents/pdqn.py``, ``act`` and ``end_episode``; the OU process of ``agents/utils/noise.py``,
     unit time step): with probability epsilon the discrete action is uniform, otherwise
     ``argmax_k Q(s, k, x_k)``; epsilon falls linearly from ``epsilon_initial`` to ``epsilon_final``
-    over each run's first ``epsilon_episodes`` episodes. The executed parameters are the actor's
+    over each run's first ``epsilon_episodes`` episodes (or, with ``epsilon_steps > 0``, over its first
+    ``epsilon_steps`` steps: on Goal, where a poor policy's episodes last one step, a schedule in
+    episodes ends after a thousand steps). The executed parameters are the actor's
     theta of that action plus its slots of an OU process ``X <- X + ou_theta (0 - X) + ou_sigma N(0, I)``
     over every action's parameters (``ou_sigma = 1e-4`` on Platform: barely any), clipped to the
     bounds; with ``random_params`` those of a random (epsilon) choice are uniform instead (Hausknecht
@@ -32,6 +34,7 @@ class EpsilonOUExplorer(ExplorationModule):
         num_actions, num_params: K and P.
         epsilon_initial, epsilon_final: the schedule's ends, in [0, 1].
         epsilon_episodes: episodes of the linear schedule (>= 0).
+        epsilon_steps: steps of the linear schedule instead, if > 0.
         ou_theta: mean reversion of the OU process, in (0, 1].
         ou_sigma: its noise scale (>= 0).
         random_params: uniform parameters on random choices.
@@ -49,29 +52,34 @@ class EpsilonOUExplorer(ExplorationModule):
     epsilon_final: Tensor
     ou_sigma: Tensor
     episodes: Tensor
+    steps: Tensor
     ou_state: Tensor
 
     def __init__(self, runs: int, num_actions: int, num_params: int, *, epsilon_initial: float = 1.0,
-                 epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
-                 ou_sigma: float = 1e-4, random_params: bool = False):
+                 epsilon_final: float = 0.01, epsilon_episodes: int = 1000, epsilon_steps: int = 0,
+                 ou_theta: float = 0.15, ou_sigma: float = 1e-4, random_params: bool = False):
         super().__init__()
         register_hparams(self, runs, "explorer", epsilon_initial=epsilon_initial, epsilon_final=epsilon_final,
                          ou_sigma=ou_sigma)
         self.epsilon_episodes = integer("explorer.epsilon_episodes", epsilon_episodes, ge=0)
+        self.epsilon_steps = integer("explorer.epsilon_steps", epsilon_steps, ge=0)
         self.ou_theta = number("explorer.ou_theta", ou_theta, gt=0, le=1)
         if not isinstance(random_params, bool):
             raise ValueError(f"explorer.random_params must be true or false, got {random_params!r}")
         self.random_params = random_params
         self.register_buffer("episodes", torch.zeros(runs, dtype=torch.long))
+        self.register_buffer("steps", torch.zeros(runs, dtype=torch.long))
         self.register_buffer("ou_state", torch.zeros(runs, num_actions, num_params))
         self.num_actions, self.num_params = num_actions, num_params
         self.check_hparams()
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` the epsilon of the next decision."""
-        if self.epsilon_episodes == 0:
+        done, length = ((self.steps, self.epsilon_steps) if self.epsilon_steps > 0
+                        else (self.episodes, self.epsilon_episodes))
+        if length == 0:
             return self.epsilon_final.clone()
-        frac = (self.episodes.to(self.epsilon_initial.dtype) / self.epsilon_episodes).clamp(max=1.0)
+        frac = (done.to(self.epsilon_initial.dtype) / length).clamp(max=1.0)
         return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * frac
 
     def _probs(self, q: Tensor) -> Tensor:
@@ -107,8 +115,9 @@ class EpsilonOUExplorer(ExplorationModule):
 
     @torch.no_grad()
     def observe(self, transition: Transition) -> None:
-        """Count the episodes that ended: epsilon anneals per run, per episode."""
+        """Count the steps and the episodes that ended: epsilon anneals per run."""
         self.episodes = self.episodes + (transition.terminated | transition.truncated).long()
+        self.steps = self.steps + 1
 
     def stats(self) -> dict[str, Tensor]:
         return {"explore/epsilon": self.epsilon_now()}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
@@ -14,7 +14,7 @@ from torchparam.checks import choice, integer, number
 from torchparam.errors import ConfigError
 from torchparam.learners.exploration import EpsilonOU
 from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, polyak_update
-from torchparam.learners.replay import RunReplay, Transition
+from torchparam.learners.replay import Batch, PrioritizedRunReplay, RunReplay, Transition
 from torchparam.learners.targets import bootstrapped_target, cacla_direction, invert_gradients, mixed_target
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -50,6 +50,12 @@ class PDQNLearner(nn.Module):
     elementwise (their moments are per entry, and every entry belongs to one run); the shared step
     count is the same for all runs anyway, since they update in lockstep.
 
+    **Shared mode** (``shared=True``): the R runs are R copies of the environment feeding *one*
+    learner (as A3C's or Ape-X's actors feed theirs): one Q-head, one actor, one optimiser; each copy
+    keeps its own replay stream (so n-step windows and Monte-Carlo returns stay within its own
+    episodes) and its own exploration, and every minibatch pools ``ceil(batch_size / R)``
+    transitions of each stream. R copies then collect R transitions per update.
+
     Defaults are MP-DQN's Platform settings (``run_platform_pdqn.py``): gamma 0.9, batch 128, replay
     10,000, learning from 500 transitions, one update per step, Adam at 1e-3 (Q) and 1e-4 (actor),
     tau 0.1 (Q) and 0.001 (actor), gradient clipping at 10, inverting gradients, hidden layers (128,)
@@ -70,6 +76,8 @@ class PDQNLearner(nn.Module):
         replay_capacity: transitions kept per run.
         learning_starts: transitions stored before the first update (at least ``batch_size`` are needed).
         updates_per_step: updates per :meth:`update` call.
+        update_every: make them on every n-th call only (1: every step, as MP-DQN; 2 halves the cost
+            of learning, the slowest part of a deep run on a CPU).
         n_step: n of the n-step targets (1: one-step).
         beta: weight of the Monte-Carlo return in the target (0: bootstrapped only).
         lr_q, lr_actor: learning rates.
@@ -83,6 +91,10 @@ class PDQNLearner(nn.Module):
         obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).
         epsilon_initial, epsilon_final, epsilon_episodes, ou_theta, ou_sigma, random_params: see
             :class:`~torchparam.learners.exploration.EpsilonOU`.
+        shared: one learner fed by the R environment copies (else R independent learners).
+        prioritized: proportional prioritized replay
+            (:class:`~torchparam.learners.replay.PrioritizedRunReplay`) instead of uniform.
+        priority_alpha, priority_beta: its skew and importance-sampling exponent (Schaul et al.: 0.6, 0.4).
         generator: source of the initial weights.
 
     >>> space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
@@ -105,16 +117,24 @@ class PDQNLearner(nn.Module):
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, param_sizes: Sequence[int] | None = None,
                  hidden: Sequence[int] = (128,), actor_hidden: Sequence[int] = (128,), activation: str = "relu",
                  multipass: bool = True, gamma: float = 0.9, batch_size: int = 128, replay_capacity: int = 10_000,
-                 learning_starts: int = 500, updates_per_step: int = 1, n_step: int = 1, beta: float = 0.0,
+                 learning_starts: int = 500, updates_per_step: int = 1, update_every: int = 1, n_step: int = 1,
+                 beta: float = 0.0,
                  lr_q: float = 1e-3, lr_actor: float = 1e-4, optimizer: Literal["adam", "sgd"] = "adam",
                  loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
-                 ou_sigma: float = 1e-4, random_params: bool = False, generator: torch.Generator | None = None):
+                 ou_sigma: float = 1e-4, random_params: bool = False, shared: bool = False,
+                 prioritized: bool = False, priority_alpha: float = 0.6, priority_beta: float = 0.4,
+                 generator: torch.Generator | None = None):
         super().__init__()
         self.runs = integer("runs", runs, ge=1)
+        if not isinstance(shared, bool):
+            raise ConfigError(f"shared must be true or false, got {shared!r}")
+        self.shared = shared
+        #: how many sets of weights: R independent learners, or one fed by R environment copies
+        self.nets = 1 if shared else runs
         integer("obs_dim", obs_dim, ge=1)
         if not isinstance(space, ParamActionSpace) or space.grid is not None:
             raise ConfigError(f"PDQNLearner needs a continuous ParamActionSpace (no grid), got {space!r}")
@@ -128,6 +148,7 @@ class PDQNLearner(nn.Module):
         self.batch_size = integer("batch_size", batch_size, ge=1)
         self.learning_starts = max(integer("learning_starts", learning_starts, ge=0), self.batch_size)
         self.updates_per_step = integer("updates_per_step", updates_per_step, ge=0)
+        self.update_every = integer("update_every", update_every, ge=1)
         self.beta = number("beta", beta, ge=0, le=1)
         self.loss = choice("loss", loss, ("mse", "huber"))
         self.target_update = choice("target_update", target_update, TARGET_UPDATES)
@@ -168,8 +189,9 @@ class PDQNLearner(nn.Module):
         else:
             self.obs_scale = self.obs_shift = None
 
-        self.q = MultiPassQ(runs, obs_dim, sizes, hidden=hidden, activation=activation, generator=generator)
-        self.actor = ParamActor(runs, obs_dim, width, hidden=actor_hidden, activation=activation, generator=generator)
+        nets = self.nets
+        self.q = MultiPassQ(nets, obs_dim, sizes, hidden=hidden, activation=activation, generator=generator)
+        self.actor = ParamActor(nets, obs_dim, width, hidden=actor_hidden, activation=activation, generator=generator)
         self.q_target, self.actor_target = copy.deepcopy(self.q), copy.deepcopy(self.actor)
         for p_ in (*self.q_target.parameters(), *self.actor_target.parameters()):
             p_.requires_grad_(False)
@@ -179,16 +201,28 @@ class PDQNLearner(nn.Module):
                 else (lambda ps, lr: torch.optim.SGD(ps, lr=lr, foreach=True)))
         self.q_optimizer = make(list(self.q.parameters()), lr_q)
         self.actor_optimizer = make(list(self.actor.parameters()), lr_actor)
-        self.replay = RunReplay(runs, replay_capacity, obs_dim=obs_dim, param_width=width, gamma=self.gamma,
-                                n_step=n_step)
+        if not isinstance(prioritized, bool):
+            raise ConfigError(f"prioritized must be true or false, got {prioritized!r}")
+        memory: dict[str, Any] = dict(obs_dim=obs_dim, param_width=width, gamma=self.gamma, n_step=n_step)
+        self.replay = (PrioritizedRunReplay(runs, replay_capacity, alpha=priority_alpha, beta=priority_beta, **memory)
+                       if prioritized else RunReplay(runs, replay_capacity, **memory))
         self.explorer = EpsilonOU(runs, k, width, low, high, epsilon_initial=epsilon_initial,
                                   epsilon_final=epsilon_final, epsilon_episodes=epsilon_episodes, ou_theta=ou_theta,
                                   ou_sigma=ou_sigma, random_params=random_params)
         self.register_buffer("last_params", torch.zeros(runs, width))
         self.updates = 0
+        self.calls = 0  # update() calls since ready (update_every counts them)
         self.stats: dict[str, Tensor] = {}
 
     # ----------------------------------------------------------------------------------------- acting
+    def to_nets(self, x: Tensor) -> Tensor:
+        """``[R, ...]`` per run to ``[nets, R / nets, ...]``, the networks' batch layout."""
+        return x.reshape(self.nets, -1, *x.shape[1:])
+
+    def from_nets(self, x: Tensor) -> Tensor:
+        """``[nets, R / nets, ...]`` back to ``[R, ...]``."""
+        return x.reshape(self.runs, *x.shape[2:])
+
     def scale_obs(self, obs: Tensor) -> Tensor:
         """Observations mapped to [-1, 1] (MP-DQN's ``ScaledStateWrapper``), or as they are."""
         if self.obs_scale is None or self.obs_shift is None:
@@ -211,10 +245,10 @@ class PDQNLearner(nn.Module):
 
         Greedy: ``argmax_k Q(s, k, x_k(s))`` with the actor's parameters, clipped into the bounds.
         """
-        s = self.scale_obs(obs).unsqueeze(1)
-        params = self.actor(s)  # [R, 1, W]
-        q = self.q_values(self.q, s, params)[:, 0]
-        params = params[:, 0]
+        s = self.to_nets(self.scale_obs(obs))
+        params = self.actor(s)  # [nets, R / nets, W]
+        q = self.from_nets(self.q_values(self.q, s, params))
+        params = self.from_nets(params)
         if explore:
             action, params = self.explorer(q, params, self.owner, generator)
         else:
@@ -256,12 +290,19 @@ class PDQNLearner(nn.Module):
         """
         if not self.ready():
             return {}
+        self.calls += 1
+        if (self.calls - 1) % self.update_every:
+            return self.stats
         for _ in range(self.updates_per_step):
             self._update_once(generator)
         return self.stats
 
     def _update_once(self, generator: torch.Generator | None) -> None:
-        b = self.replay.sample(self.batch_size, generator)
+        if self.shared:  # every stream's share, pooled into one minibatch of the one learner
+            b = self.replay.sample(-(-self.batch_size // self.runs), generator)
+            b = Batch._make(None if t is None else t.reshape(1, -1, *t.shape[2:]) for t in b)
+        else:
+            b = self.replay.sample(self.batch_size, generator)
         # ---- the Q-head: regress Q(s, k, x_k) on the (mixed) target
         with torch.no_grad():
             next_q = self.q_values(self.q_target, b.next_obs, self.actor_target(b.next_obs)).amax(-1)
@@ -275,10 +316,14 @@ class PDQNLearner(nn.Module):
             else:
                 q_sa = self.q.full_pass(b.obs, b.params).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
             if self.loss == "mse":
-                per_run = (q_sa - target).pow(2).mean(1)
+                losses = (q_sa - target).pow(2)
             else:
-                per_run = nn.functional.huber_loss(q_sa, target, reduction="none").mean(1)
+                losses = nn.functional.huber_loss(q_sa, target, reduction="none")
+            per_run = (losses if b.weight is None else losses * b.weight).mean(1)
             grads = torch.autograd.grad(per_run.sum(), q_params)
+        if isinstance(self.replay, PrioritizedRunReplay):  # streams' own [R, b] layout in shared mode too
+            self.replay.update_priorities(b.slot.reshape(self.runs, -1),
+                                          (q_sa.detach() - target).reshape(self.runs, -1))
         q_norm = clip_per_run_(grads, self.clip_grad)
         for p, g in zip(q_params, grads):
             p.grad = g
@@ -297,7 +342,7 @@ class PDQNLearner(nn.Module):
                 with torch.no_grad():
                     own = self.q_values(self.q, b.obs, x.detach()).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
                     mask = self.owner[b.action]  # [R, B, W]: the executed action's slots
-                    ascent = cacla_direction(b.params * mask, x.detach() * mask, target - own) / self.batch_size
+                    ascent = cacla_direction(b.params * mask, x.detach() * mask, target - own) / b.reward.shape[1]
             grads = torch.autograd.grad(x, a_params, grad_outputs=-ascent)
         a_norm = clip_per_run_(grads, self.clip_grad)
         for p, g in zip(a_params, grads):
@@ -311,27 +356,36 @@ class PDQNLearner(nn.Module):
         elif self.updates % self.target_period == 0:
             polyak_update(self.q_target, self.q, 1.0)
             polyak_update(self.actor_target, self.actor, 1.0)
-        self.stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
+        stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
+        self.stats = {key: value.expand(self.runs) for key, value in stats.items()}  # [R] in shared mode too
 
     def get_extra_state(self) -> dict:
         """Saved in ``state_dict``: the update count and both optimisers' states (a checkpoint resumes exactly)."""
-        return {"updates": self.updates, "q_optimizer": self.q_optimizer.state_dict(),
+        return {"updates": self.updates, "calls": self.calls, "q_optimizer": self.q_optimizer.state_dict(),
                 "actor_optimizer": self.actor_optimizer.state_dict()}
 
     def set_extra_state(self, state: dict) -> None:
         self.updates = int(state["updates"])
+        self.calls = int(state.get("calls", self.updates))
         self.q_optimizer.load_state_dict(state["q_optimizer"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
 
     @torch.no_grad()
-    def set_initial_params(self, params: Tensor) -> None:
-        """Start the actor at state-independent parameters ``[W]`` (MP-DQN's hand-crafted ``initialise_params``).
+    def set_initial_params(self, params: Tensor, weight: Tensor | None = None) -> None:
+        """Start the actor at ``s weight + params`` (MP-DQN's hand-crafted ``initialise_params``).
 
-        The fixed passthrough gets weight 0 and bias ``params``; the target actor follows.
+        ``params [W]`` is the fixed passthrough's bias, ``weight [S, W]`` its weight (default 0: the
+        same parameters in every state), in the learner's units (scaled observations, parameters as
+        acted); the target actor follows. :mod:`torchparam.learners.priors` holds MP-DQN's.
         """
         width = self.last_params.shape[1]
         params = torch.as_tensor(params, dtype=torch.float32).reshape(width)
-        self.actor.set_passthrough(torch.zeros_like(self.actor.pass_weight), params)
+        pass_weight = self.actor.pass_weight
+        w = torch.zeros(pass_weight.shape[1:]) if weight is None else torch.as_tensor(weight, dtype=torch.float32)
+        if w.shape != pass_weight.shape[1:]:
+            raise ConfigError(f"the initial passthrough weight must be {list(pass_weight.shape[1:])}, "
+                              f"got {list(w.shape)}")
+        self.actor.set_passthrough(w, params)
         polyak_update(self.actor_target, self.actor, 1.0)
 
 

@@ -45,6 +45,7 @@ class Batch(NamedTuple):
         mc_return: ``[R, B]`` the Monte-Carlo return from the transition to the end of its episode.
         mc_valid: ``[R, B]`` bool, the episode has ended (the Monte-Carlo return is known).
         slot: ``[R, B]`` the ring slots drawn.
+        weight: ``[R, B]`` importance-sampling weights of a prioritized draw (None: uniform).
     """
 
     obs: Tensor
@@ -56,6 +57,7 @@ class Batch(NamedTuple):
     mc_return: Tensor
     mc_valid: Tensor
     slot: Tensor
+    weight: Tensor | None = None
 
 
 class RunReplay(nn.Module):
@@ -180,7 +182,11 @@ class RunReplay(nn.Module):
         dev = self.obs.device
         # logical position p (0 = oldest held); absolute index = count - size + p
         pos = torch.randint(0, size, (self.runs, batch_size), generator=generator, device=dev)
-        absolute = pos + (self._count - size)
+        return self._batch(pos + (self._count - size))
+
+    def _batch(self, absolute: Tensor) -> Batch:
+        """The transitions at absolute indices ``[R, B]`` (all held), with their n-step windows."""
+        dev = self.obs.device
         index = absolute % self.capacity
         rows = torch.arange(self.runs, device=dev).unsqueeze(1)
         if self.n_step == 1:
@@ -197,3 +203,62 @@ class RunReplay(nn.Module):
         return Batch(self.obs[rows, index], self.action[rows, index], self.params[rows, index], nstep.reward,
                      nstep.discount, self.next_obs[rows, last], self.mc_return[rows, index],
                      self.mc_valid[rows, index], index)
+
+
+class PrioritizedRunReplay(RunReplay):
+    """Proportional prioritized replay (Schaul, Quan, Antonoglou & Silver 2016, "Prioritized Experience
+    Replay", ICLR) per run: transition i of a run is drawn with probability ``p_i^alpha / sum_j p_j^alpha``.
+
+    A new transition gets the run's largest priority so far (so it is seen at least once soon);
+    :meth:`update_priorities` sets ``p_i = |delta_i| + eps`` after an update. Minibatches carry the
+    importance-sampling weights ``(N P(i))^-beta``, divided by their largest in the run's minibatch,
+    which the learner multiplies into the TD loss. ``beta`` stays fixed (the paper anneals it to 1;
+    for short online runs a constant is the common choice). The sum is taken afresh at every draw
+    (``torch.multinomial`` over ``[R, capacity]``), not with a sum tree: at MP-DQN's capacities
+    (10,000 to 20,000) this costs less than one network pass.
+
+    Args:
+        alpha: how strongly priorities skew the draw (0: uniform).
+        beta: exponent of the importance-sampling correction (0: none, 1: full).
+        eps: the floor added to every ``|delta|``.
+        **kwargs: of :class:`RunReplay`.
+    """
+
+    priority: Tensor
+    max_priority: Tensor
+
+    def __init__(self, runs: int, capacity: int, *, alpha: float = 0.6, beta: float = 0.4, eps: float = 1e-3,
+                 **kwargs):
+        super().__init__(runs, capacity, **kwargs)
+        self.alpha = number("priority_alpha", alpha, ge=0)
+        self.beta = number("priority_beta", beta, ge=0, le=1)
+        self.eps = number("priority_eps", eps, gt=0)
+        self.register_buffer("priority", torch.zeros(runs, capacity))
+        self.register_buffer("max_priority", torch.ones(runs))
+
+    @torch.no_grad()
+    def add(self, t: Transition) -> None:
+        slot = self._count % self.capacity
+        super().add(t)
+        self.priority[:, slot] = self.max_priority
+
+    @torch.no_grad()
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> Batch:
+        """``batch_size`` transitions per run, drawn in proportion to their priorities, with their weights."""
+        size = len(self)
+        if size == 0:
+            raise ConfigError("replay: cannot sample from an empty buffer")
+        mass = self.priority[:, :size].pow(self.alpha)  # slots 0 .. size-1 are exactly the ones held
+        total = mass.sum(1, keepdim=True)
+        slot = torch.multinomial(mass, batch_size, replacement=True, generator=generator)  # [R, B]
+        oldest = self._count - size
+        absolute = oldest + (slot - oldest) % self.capacity
+        weight = (size * mass.gather(1, slot) / total).pow(-self.beta)
+        return self._batch(absolute)._replace(weight=weight / weight.amax(1, keepdim=True))
+
+    @torch.no_grad()
+    def update_priorities(self, slot: Tensor, td_error: Tensor) -> None:
+        """``p = |td_error| + eps`` at the drawn ``slot`` ``[R, B]`` (a slot drawn twice keeps one of its values)."""
+        new = td_error.abs().to(self.priority.dtype) + self.eps
+        self.priority.scatter_(1, slot, new)
+        self.max_priority = torch.maximum(self.max_priority, new.amax(1))

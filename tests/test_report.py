@@ -338,3 +338,22 @@ def test_run_axis_sweep_arrays_that_are_not_one_per_run_are_refused_not_merged(t
     assert [m["jobs"] for m in result["models"]] == [["1"]]
     assert result["failed"][0]["reason"] == ("run-axis sweep arrays 'sweep_explorer.sigma' [2] are not one value per "
                                              "run [4]: its grid points cannot be told apart")
+
+
+def test_deep_jobs_show_and_rank_by_their_final_greedy_scores(tmp_path):
+    """The training return mixes in the exploration; the greedy evaluation at the end is the benchmark's score."""
+    for name, level, greedy in (("a", 5.0, [0.2, 0.4]), ("b", 0.0, [0.9, 1.0])):
+        path = tmp_path / "jobs" / name
+        make_job(path, sigma=float(len(name) + level), overrides=[f"explorer.sigma={level}"], level=level)
+        summary = json.loads((path / "summary.json").read_text())
+        summary.update(final_greedy_return_per_run=greedy, final_greedy_success_per_run=[0.0, 0.5])
+        (path / "summary.json").write_text(json.dumps(summary))
+    result = report.report([tmp_path / "jobs"], tmp_path / "out", sort="mean")
+    first, second = result["models"]
+    # b: a worse training return, a better greedy one
+    assert first["label"] == "fixed explorer.sigma=0" and first["mean"] < second["mean"]
+    assert first["final_greedy_return"] == pytest.approx(0.95) and first["final_greedy_return_sd_over_runs"] == \
+        pytest.approx(0.05)
+    assert second["final_greedy_success"] == pytest.approx(0.25)
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| final greedy return | final greedy success |" in md and "| 0.950 ± 0.050 | 0.250 ± 0.250 |" in md

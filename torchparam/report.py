@@ -126,6 +126,21 @@ class Model:
     def mean(self) -> float:
         return mean_sd(self.means.per_run)[0]
 
+    def greedy(self, key: str) -> np.ndarray | None:
+        """The pooled per-run ``final_greedy_*`` of summary.json (``key``: return or success); None unless every
+        job has them."""
+        values = [job.summary.get(f"final_greedy_{key}_per_run") for job in self.jobs]
+        if not values or any(v is None for v in values):
+            return None
+        return np.concatenate([np.asarray(v, dtype=np.float64) for v in values])
+
+    @property
+    def rank_value(self) -> float:
+        """What ranks the model: its final greedy return where every job played one (deep benchmarks: the
+        training return mixes in the exploration), else its headline mean."""
+        greedy = self.greedy("return")
+        return self.mean if greedy is None else mean_sd(greedy)[0]
+
     def stats(self) -> dict[str, Any]:
         """Mean over runs, overall and per schedule phase, with the sd over runs of the per-run means."""
         mean, sd = mean_sd(self.means.per_run)
@@ -134,6 +149,10 @@ class Model:
             "jobs": [job.name for job in self.jobs], "seeds": [job.config.get("seed") for job in self.jobs],
             "mean": mean, "sd_over_runs": sd, "phases": [],
         }
+        for key in ("return", "success"):
+            greedy = self.greedy(key)
+            if greedy is not None:
+                out[f"final_greedy_{key}"], out[f"final_greedy_{key}_sd_over_runs"] = mean_sd(greedy)
         if self.optimal_action is not None and self.optimal_param is not None:
             out["phases"] = phase_rows(self.means, self.bounds, self.optimal_action, self.optimal_param)
         return out
@@ -557,12 +576,19 @@ def markdown(stats: list[dict[str, Any]], failed: list[Job], notes: list[str], s
         phase_lists = [[_phase_name(p) for p in s["phases"]] for s in rows]
         same_phases = all(p == phase_lists[0] for p in phase_lists) and bool(phase_lists[0])
         header = ["model", "runs", "jobs", f"mean {metric}"]
+        greedy = [key for key in ("return", "success") if any(f"final_greedy_{key}" in s for s in rows)]
+        header += [f"final greedy {key}" for key in greedy]
+        if greedy:
+            lines += ["Final greedy: the greedy episodes each run played at the end (summary.json), mean ± sd "
+                      "over runs; `--sort mean` ranks by the final greedy return where every job has one.", ""]
         if same_phases:
             header += phase_lists[0]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for s in rows:
             row = [s["label"].replace("|", "\\|"), str(s["runs"]), str(len(s["jobs"])),
                    _cell(s["mean"], s["sd_over_runs"])]
+            row += [_cell(s.get(f"final_greedy_{key}", math.nan), s.get(f"final_greedy_{key}_sd_over_runs", math.nan))
+                    for key in greedy]
             if same_phases:
                 row += [_cell(p["mean"], p["sd_over_runs"]) for p in s["phases"]]
             lines.append("| " + " | ".join(row) + " |")
@@ -594,7 +620,8 @@ def _figure(models: Sequence[Model], plot_max: int, path: Path) -> dict[str, Any
     drawable = [m for m in models if m.curve is not None]
     if not drawable:
         return None
-    best_first = sorted(drawable, key=lambda m: _rank(m.mean))[:plot_max] if len(drawable) > plot_max else drawable
+    best_first = (sorted(drawable, key=lambda m: _rank(m.rank_value))[:plot_max] if len(drawable) > plot_max
+                  else drawable)
     shown = {m.label for m in best_first}
     drawn = [m for m in drawable if m.label in shown]
     curves = {m.label: m.curve for m in drawn if m.curve is not None}
@@ -663,7 +690,7 @@ def report(dirs: Sequence[Path], out: Path | None = None, label_keys: Sequence[s
     models, keep_notes = build_models(groups)
     stats = [m.stats() for m in models]
     if sort == "mean":  # best first, NaN last
-        order = sorted(range(len(stats)), key=lambda i: _rank(stats[i]["mean"]))
+        order = sorted(range(len(stats)), key=lambda i: _rank(models[i].rank_value))
         stats, models = [stats[i] for i in order], [models[i] for i in order]
     notes = [n for m in models for n in _duplicate_seeds(m)] + keep_notes
     optuna = _optuna_results(roots)

@@ -46,6 +46,17 @@ def test_bench_measures_the_mean_metrics_mode(tmp_path):
     assert rec["explorer"] == "kalman" and rec["metrics"] == "mean" and rec["agent_steps_per_s"] > 0
 
 
+def test_bench_times_the_deep_learners_updates(tmp_path):
+    out = tmp_path / "bench.json"
+    res = bench("--deep", "--runs", "2", "--steps", "3", "--json", str(out))
+    assert res.returncode == 0, res.stderr
+    records = json.loads(out.read_text())
+    assert [(r["explorer"], r["runs"]) for r in records] == [("deep-goal", 2), ("deep-platform", 2)]
+    for rec in records:
+        assert rec["ms_per_update"] > 0 and rec["agent_steps_per_s"] == pytest.approx(2e3 / rec["ms_per_update"])
+    assert "ms per update" in res.stdout
+
+
 def test_bench_refuses_cuda_without_a_gpu():
     if torch.cuda.is_available():
         pytest.skip("a GPU is present")

@@ -239,11 +239,57 @@ def measure_reference(steps: int, device: str = "cpu", seed: int = 0) -> dict:
     return {"agent_steps_per_s": steps / wall, "wall_s": wall}
 
 
+#: the deep rows' learners: MP-DQN's settings of each benchmark (conf/experiment/bench_*.yaml)
+DEEP_TASKS: dict[str, dict[str, Any]] = {"goal": dict(obs_dim=17, sizes=[2, 1, 1], hidden=256, replay=20_000),
+                                         "platform": dict(obs_dim=9, sizes=[1, 1, 1], hidden=128, replay=10_000)}
+
+
+def measure_deep(task: str, runs: int, updates: int, device: str = "cpu", seed: int = 0) -> dict:
+    """Milliseconds per minibatch update of the multi-pass P-DQN learner (batch 128), R runs on the run axis.
+
+    The replay holds 500 random transitions; 20 updates warm up, then ``updates`` are timed. As in the
+    app, freed memory stays in the heap (:mod:`torchparam.allocator`).
+    """
+    import torch
+
+    from torchparam.allocator import keep_freed_memory
+    from torchparam.learners import PDQNLearner, Transition
+    from torchparam.spaces import ParamActionSpace
+
+    keep_freed_memory()
+    spec = DEEP_TASKS[task]
+    k, p = len(spec["sizes"]), max(spec["sizes"])
+    space = ParamActionSpace(torch.full((k, p), -1.0), torch.ones(k, p))
+    gen = torch.Generator().manual_seed(seed)
+    learner = PDQNLearner(runs, spec["obs_dim"], space, param_sizes=spec["sizes"], hidden=(spec["hidden"],),
+                          actor_hidden=(spec["hidden"],), replay_capacity=spec["replay"], learning_starts=128,
+                          generator=gen).to(device)
+    s, no = spec["obs_dim"], torch.zeros(runs, dtype=torch.bool, device=device)
+    for _ in range(500):
+        learner.observe(Transition(torch.rand(runs, s, device=device), torch.randint(0, k, (runs,), device=device),
+                                   torch.rand(runs, p, device=device) * 2 - 1, torch.rand(runs, device=device),
+                                   torch.rand(runs, s, device=device), no, no))
+    draws = torch.Generator(device=device).manual_seed(seed)
+    for _ in range(20):
+        learner.update(draws)
+    _sync(device)
+    start = time.perf_counter()
+    for _ in range(updates):
+        learner.update(draws)
+    _sync(device)
+    wall = time.perf_counter() - start
+    return {"ms_per_update": 1e3 * wall / updates, "agent_steps_per_s": runs * updates / wall, "wall_s": wall}
+
+
 def one(args: argparse.Namespace) -> dict:
     """Measure one row in this process; its JSON record."""
     import torch
 
     torch.set_num_threads(args.threads)
+    if args.explorer.startswith("deep-"):
+        rec = measure_deep(args.explorer[5:], args.runs, args.steps, args.device)
+        return {"explorer": args.explorer, "runs": args.runs, "steps": args.steps, "device": args.device,
+                "peak_rss_mb": round(peak_rss_mb(), 1), "threads": args.threads, **rec, **machine()}
     if args.explorer == "e2e":
         rec = measure_e2e(args.preset, args.runs, args.e2e_steps, args.device, args.metrics, args.threads,
                           args.compile)
@@ -278,6 +324,8 @@ def row_line(rec: dict) -> str:
             ratio += f", {rec['e2e_vs_step_loop']:.2f}x step loop"
     elif rec["explorer"] == "preset":
         ratio = f"{rec['preset']} step loop"
+    elif rec["explorer"].startswith("deep-"):
+        ratio = f"{rec['ms_per_update']:.2f} ms per update (agent-steps/s: one update per step)"
     return (f"{rec['explorer']:>10} {rec['runs']:>6} {rec['steps']:>6} {rec['agent_steps_per_s']:>15,.0f} "
             f"{rec['peak_rss_mb']:>12,.0f} {rec['load_avg_1min']:>6.2f}  {ratio}")
 
@@ -305,10 +353,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default=E2E_PRESET, help=f"experiment= preset of the e2e row ({E2E_PRESET})")
     parser.add_argument("--e2e-runs", type=int, default=E2E_RUNS, help=f"runs of the e2e row (default {E2E_RUNS})")
     parser.add_argument("--e2e-steps", type=int, default=None, help="steps of the e2e row (default: the preset's)")
+    parser.add_argument("--deep", action="store_true",
+                        help="only the deep rows: ms per P-DQN minibatch update on Goal's and Platform's sizes "
+                             "(--steps updates, --runs run counts, default 1,3,10)")
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--explorer", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    args.steps = args.steps or default_steps(args.quick)
+    args.steps = args.steps or (300 if args.deep else default_steps(args.quick))
     if args.one:
         args.runs = int(args.runs)
         print(json.dumps(one(args)))
@@ -322,8 +373,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     runs = [1] if args.side_by_side else [int(r) for r in args.runs.split(",")] if args.runs else \
         list(QUICK_RUNS if args.quick else RUNS)
-    rows = [] if args.no_reference or args.e2e else [("reference", 1)]
-    rows += [] if args.e2e else [(ex, r) for ex in args.explorers.split(",") for r in runs]
+    rows = [] if args.no_reference or args.e2e or args.deep else [("reference", 1)]
+    rows += [] if args.e2e or args.deep else [(ex, r) for ex in args.explorers.split(",") for r in runs]
+    if args.deep:
+        deep_runs = [int(r) for r in args.runs.split(",")] if args.runs else [1, 3, 10]
+        rows += [(f"deep-{task}", r) for task in DEEP_TASKS for r in deep_runs]
     default_table = not (args.quick or args.side_by_side or args.runs or args.explorers != ",".join(EXPLORERS))
     if args.e2e or (default_table and not args.no_e2e):
         rows += [("preset", args.e2e_runs), ("e2e", args.e2e_runs)]  # the step loop first: the e2e row's ratio
@@ -339,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, "-m", "torchparam.bench", "--one", "--explorer", explorer, "--runs", str(r),
                "--steps", str(args.steps), "--device", args.device, "--metrics", args.metrics,
                "--threads", str(args.threads), "--rounds", str(args.rounds), "--compile", str(args.compile)]
-        if r == 1 and explorer not in ("reference", "e2e", "preset"):
+        if r == 1 and explorer not in ("reference", "e2e", "preset") and not explorer.startswith("deep-"):
             cmd.append("--side-by-side")
         if explorer in ("e2e", "preset"):
             cmd += ["--preset", args.preset] + (["--e2e-steps", str(args.e2e_steps)] if args.e2e_steps else [])

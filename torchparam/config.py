@@ -358,6 +358,7 @@ SCHEMAS = [
 #: every other group file holds only its schema's defaults.
 VARIANTS = [
     ("explorer", "epsilon_ou_uniform", "epsilon_ou"),
+    ("explorer", "epsilon_ou_steps", "epsilon_ou"),
 ]
 
 

@@ -3,12 +3,15 @@
 # (cycraig/MP-DQN run_goal_pdqn.py: gamma 0.95, replay 20,000, learning from 128 transitions, Q lr 1e-3,
 # actor lr 1e-5, clip 1, 256 hidden units, rewards / 50, the 17 scaled features), learned from scratch;
 # at the end every run plays 1000 greedy episodes (final_greedy_success: the fraction that score).
+# docs/BENCHMARKS.md. MP-DQN's published protocol (hand-crafted starting actor, its own exploration):
+#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou
 #   python -m torchparam.run experiment=bench_goal runs=3 seed=0
 defaults:
   - override /env: gym
   - override /agent: pdqn
-  - override /explorer: epsilon_ou_uniform   # uniform parameters on random choices (from scratch, the actor's
-                                              # middle-of-range kick-to (20, 20) always leaves the pitch)
+  - override /explorer: epsilon_ou_steps   # epsilon over 100,000 steps, uniform parameters on random choices:
+                                           # from scratch the actor's middle-of-range kick-to (20, 20) leaves
+                                           # the pitch, and a schedule in episodes ends after ~1000 steps
 
 env:
   id: torchparam/Goal-v0

@@ -107,3 +107,20 @@ def test_the_shared_mode_runs_in_the_loop_with_one_set_of_weights():
     learner = exp.agent.learner
     assert learner.shared and learner.q.state_in.weight.shape[0] == 1 and learner.updates > 0
     assert exp.agent.greedy(torch.zeros(2, exp.env.obs_dim)).action.shape == (2,)
+
+
+def test_the_goal_preset_with_mpdqn_prior_starts_from_the_hand_crafted_actor():
+    from torchparam.learners.priors import mpdqn_goal
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=bench_goal", "runs=2", "steps=10", "progress=false",
+                                           "agent.prior=mpdqn_goal", "explorer=epsilon_ou"])
+    exp = build_experiment(cfg)
+    weight, bias = mpdqn_goal(17, 4)
+    actor = exp.agent.learner.actor
+    assert torch.equal(actor.pass_weight[1], weight) and torch.equal(actor.pass_bias[0], bias)
+    assert exp.explorer.epsilon_steps == 0  # MP-DQN's own schedule, in episodes
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=bench_platform", "runs=1", "agent.prior=mpdqn_goal"])
+    with pytest.raises(ConfigError, match="agent.prior=mpdqn_goal needs 17 observation values and 4 parameters"):
+        build_experiment(cfg)

@@ -48,16 +48,16 @@ class PDQNAgent(nn.Module):
     HPARAMS: ClassVar[dict[str, Number]] = {}
     #: where ``**learner`` goes, and the keywords of it this class sets itself or leaves to the explorer
     FORWARDS_TO: ClassVar[type] = PDQNLearner
+    EXPLORER_KEYS: ClassVar[tuple[str, ...]] = ("epsilon_initial", "epsilon_final", "epsilon_episodes", "ou_theta",
+                                                "ou_sigma", "random_params")
     NOT_FORWARDED: ClassVar[tuple[str, ...]] = ("param_sizes", "obs_low", "obs_high", "reward_scale", "prior",
-                                                "epsilon_initial",
-                                                "epsilon_final", "epsilon_episodes", "ou_theta", "ou_sigma",
-                                                "random_params")
+                                                *EXPLORER_KEYS)
 
     def __init__(self, runs: int, obs_dim: int, space: ParamActionSpace, *, generator: torch.Generator | None = None,
                  obs_low: Sequence[float] | None = None, obs_high: Sequence[float] | None = None,
                  reward_scale: float = 1.0, prior: str | None = None, **learner: Any):
         super().__init__()
-        unused = sorted(set(learner) & set(self.NOT_FORWARDED[5:]))
+        unused = sorted(set(learner) & set(self.EXPLORER_KEYS))
         if unused:
             raise ConfigError(f"agent: {unused} are the explorer's settings here (explorer=epsilon_ou)")
         bounds: dict[str, Any] = {}

@@ -12,7 +12,7 @@ seed: 0          # one generator seeds every run
 runs: 10         # R: independent runs advancing in lockstep on the run axis
 steps: 4000      # T
 device: cpu      # or cuda
-progress: true   # tqdm bar (quiet when stderr is not a terminal)
+progress: true   # a tqdm bar; when stderr is not a terminal, a log line (stdout, run.log) every minute
 flush_every: 1000  # write TensorBoard every N steps
 figure: true     # figures/run.png and the TensorBoard figure
 checkpoint: true       # write checkpoint.pt at the end, on interrupt and on failure

@@ -138,7 +138,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
                                 every=int(cfg.checkpoint_every) if cfg.checkpoint else 0, at_end=bool(cfg.checkpoint))
     explorer_name = cfg.explorer._target_.rsplit(".", 1)[-1]
     exp.sinks += [*([evaluation] if evaluation is not None else []),
-                  Progress(bool(cfg.progress) and sys.stderr.isatty()), artifacts, checkpointer,
+                  Progress(bool(cfg.progress), tty=sys.stderr.isatty()), artifacts, checkpointer,
                   TensorBoard(dashboard, every, artifacts, run_hparams(to_container(cfg)), figure=bool(cfg.figure),
                               title=f"{explorer_name}, {exp.env.runs} runs")]
     failure: BaseException | None = None

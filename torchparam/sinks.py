@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -178,21 +179,52 @@ class TensorBoard(Sink):
 
 
 class Progress(Sink):
-    """A tqdm bar (quiet when stderr is not a terminal or ``progress=false``)."""
+    """A tqdm bar on a terminal; elsewhere (a detached run, a launcher's job) a log line at most every
+    ``interval`` seconds, which Hydra writes to stdout and ``run.log``, so a long run is never silent.
 
-    def __init__(self, enabled: bool):
-        self.enabled, self.bar = enabled, None
+    Args:
+        enabled: the config's ``progress``.
+        tty: stderr is a terminal (draw the bar) or not (log lines).
+        interval: seconds between two log lines.
+        clock: the time source (tests pass a fake one).
+    """
+
+    def __init__(self, enabled: bool, tty: bool = True, interval: float = 60.0,
+                 clock: Callable[[], float] = time.monotonic):
+        self.enabled, self.tty, self.interval, self.clock = enabled, tty, interval, clock
+        self.bar: Any = None
+        self.started_at = self.last_at = 0.0
+        self.first_t = 0
 
     def on_start(self, exp: Experiment) -> None:
-        if self.enabled:
+        if self.enabled and self.tty:
             from tqdm import tqdm
 
             self.bar = tqdm(total=exp.steps, initial=exp.t, desc="torchparam", unit="step")
+        self.started_at = self.last_at = self.clock()
+        self.first_t = exp.t
 
     def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
         if self.bar is not None:
             self.bar.update(n)
+        elif self.enabled:
+            now = self.clock()
+            if now - self.last_at >= self.interval:
+                self.last_at = now
+                logging.getLogger("torchparam").info(progress_line(exp.t, exp.steps, exp.t - self.first_t,
+                                                                   now - self.started_at))
 
     def on_end(self, exp: Experiment, status: str) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def progress_line(t: int, steps: int, done: int, seconds: float) -> str:
+    """``step 2500/10000 (25.0%), 50.0 steps/s, about 2m30s left`` (the rate of this process's steps)."""
+    rate = done / seconds if seconds > 0 else 0.0
+    line = f"step {t}/{steps} ({100 * t / steps:.1f}%), {rate:.1f} steps/s"
+    if rate > 0:
+        left = round((steps - t) / rate)
+        hours, rest = divmod(left, 3600)
+        line += f", about {f'{hours}h' if hours else ''}{rest // 60}m{rest % 60:02d}s left"
+    return line

@@ -47,6 +47,22 @@ def test_swept_values_meet_the_same_checks_as_plain_values(overrides, message):
     assert message in str(info.value)
 
 
+def test_a_swept_value_is_checked_against_the_others_not_the_base_value_it_replaces():
+    # meta's default sigma_zero (19.8) lies above sigma_max = 0.5, but no run uses it: the grid's do
+    exp = build_experiment(compose_config("explorer=meta", "explorer.sigma_max=0.5",
+                                          "+sweep.explorer.sigma_zero=[0.05,0.2]"))
+    assert exp.explorer.sigma_zero.tolist() == pytest.approx([0.05, 0.05, 0.2, 0.2])
+    assert exp.explorer.sigma_max.tolist() == [0.5] * 4
+    # the relation still holds run by run: a grid value above the ceiling is refused, naming its run
+    with pytest.raises(ConfigError, match=r"sweep: explorer.sigma_zero must lie in \(0, explorer.sigma_max = 0.5\], "
+                                          r"got 0.75 in run 2"):
+        build_experiment(compose_config("explorer=meta", "explorer.sigma_max=0.5",
+                                        "+sweep.explorer.sigma_zero=[0.05,0.75]"))
+    # and a bad value later in the grid gets the sweep's name, before anything is built
+    with pytest.raises(ConfigError, match=r"sweep.explorer.sigma_zero must be a finite number > 0, got -1"):
+        build_experiment(compose_config("explorer=meta", "+sweep.explorer.sigma_zero=[1,-1]"))
+
+
 @pytest.mark.parametrize("explorer", ["fixed", "meta", "kalman", "epsilon", "meta_state"])
 def test_a_clamp_that_makes_every_probability_nan_is_refused(explorer):
     with pytest.raises(ConfigError, match=r"explorer.clamp must be null or a number > 0, got -inf"):

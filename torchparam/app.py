@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import signal
 import sys
 import threading
@@ -12,7 +13,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from hydra.utils import get_class
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchparam import sweep
 from torchparam.allocator import keep_freed_memory
@@ -64,8 +66,9 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
     combos = sweep.combinations(grid)
     runs = int(cfg.runs) * len(combos)
     env = build(cfg.env, runs=runs, device=device)
-    agent = build(cfg.agent, runs=runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
-    explorer = build(cfg.explorer, runs=runs, num_actions=env.space.num_actions,
+    first = with_first_values(cfg, combos)
+    agent = build(first.agent, runs=runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
+    explorer = build(first.explorer, runs=runs, num_actions=env.space.num_actions,
                      num_params=env.space.num_params).to(device)
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
@@ -79,6 +82,19 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
                      sinks=sinks)
     exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
     return exp
+
+
+def with_first_values(cfg: DictConfig, combos: list[dict[str, Any]]) -> DictConfig:
+    """A copy of ``cfg`` whose swept hyper-parameters hold the grid's first values, to build the modules
+    with (see :func:`torchparam.sweep.first_values`); ``cfg`` itself when nothing is swept."""
+    if not combos[0]:
+        return cfg
+    out = copy.deepcopy(cfg)
+    with open_dict(out):
+        for group in ("agent", "explorer"):
+            for name, value in sweep.first_values(group, get_class(out[group]._target_), combos).items():
+                out[group][name] = value
+    return out
 
 
 def describe(cfg: DictConfig) -> dict[str, Any]:

@@ -34,6 +34,22 @@ def combinations(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
     return [dict(zip(keys, combo)) for combo in itertools.product(*(sweep[k] for k in keys))]
 
 
+def first_values(group: str, target: type, combos: list[dict[str, Any]]) -> dict[str, Any]:
+    """The first combination's values of ``group``'s swept hyper-parameters, to build ``target`` with.
+
+    The constructor checks the relations between a module's values (meta's ``sigma_zero`` within
+    ``sigma_max``), and the base config's value of a swept key is used by no run: it must not fail
+    a grid whose own values are fine. Every combination's values are checked here first, so a bad
+    one is named ``sweep.GROUP.NAME``. Keys ``target`` does not declare are left to :func:`apply`.
+    """
+    declared = getattr(target, "HPARAMS", {})
+    keys = [key for key in combos[0] if key.partition(".")[0] == group and key.partition(".")[2] in declared]
+    for key in keys:
+        for combo in combos:
+            declared[key.partition(".")[2]](f"sweep.{key}", combo[key])
+    return {key.partition(".")[2]: combos[0][key] for key in keys}
+
+
 def apply(modules: Mapping[str, nn.Module], combos: list[dict[str, Any]], runs_per_combo: int) -> dict[str, np.ndarray]:
     """Give runs ``[i * runs_per_combo, (i + 1) * runs_per_combo)`` the values of combination i.
 

@@ -76,3 +76,16 @@ def test_epsilon_can_fall_per_step_instead():
         ended(ex, [False, False])
     assert ex.epsilon_now().tolist() == pytest.approx([0.2, 0.2])
     assert "steps" in dict(ex.named_buffers())  # checkpointed with the rest
+
+
+def test_a_checkpoint_from_before_the_step_counter_still_loads():
+    old = EpsilonOUExplorer(2, 3, 1)
+    ended(old, [True, False])
+    state = {k: v for k, v in old.state_dict().items() if k != "steps"}  # as saved before `steps` existed
+    new = EpsilonOUExplorer(2, 3, 1)
+    new.load_state_dict(state)
+    assert new.episodes.tolist() == [1, 0] and new.steps.tolist() == [0, 0]
+    assert torch.equal(new.epsilon_now(), old.epsilon_now())
+    del state["episodes"]  # anything else missing is still refused
+    with pytest.raises(RuntimeError, match="episodes"):
+        EpsilonOUExplorer(2, 3, 1).load_state_dict(state)

@@ -121,3 +121,10 @@ class EpsilonOUExplorer(ExplorationModule):
 
     def stats(self) -> dict[str, Tensor]:
         return {"explore/epsilon": self.epsilon_now()}
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints from before the schedule in steps have no step counter; their schedule (in episodes,
+        # the only one then) never reads it, so it starts at zero and the strict load still checks the rest
+        if prefix + "episodes" in state_dict and prefix + "steps" not in state_dict:
+            state_dict[prefix + "steps"] = torch.zeros_like(self.steps)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)

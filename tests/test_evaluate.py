@@ -95,3 +95,34 @@ def test_the_cli_writes_the_curve_and_the_final_greedy_scores(tmp_path):
     assert 0.0 <= s["final_greedy_success"] <= 1.0
     d = np.load(tmp_path / "metrics.npz")
     assert d["eval_step"].tolist() == [100, 200] and d["eval_greedy_return"].shape == (2, 2)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0})
+    ea.Reload()
+    curve = [(e.step, e.value) for e in ea.Scalars("eval/greedy_return")]
+    assert curve == [(100, pytest.approx(d["eval_greedy_return"][:, 0].mean())),
+                     (200, pytest.approx(d["eval_greedy_return"][:, 1].mean()))]
+    assert "step 100: greedy return" in res.stdout and "(mean of 2 runs, 5 episodes each)" in res.stdout
+
+
+def test_each_curve_point_reaches_tensorboard_when_it_is_taken_not_at_the_end():
+    from types import SimpleNamespace
+
+    from torchparam.sinks import TensorBoard
+
+    written = []
+    writer = SimpleNamespace(add_scalar=lambda tag, value, step: written.append((tag, step, value)))
+    dashboard = SimpleNamespace(writer=writer, write=lambda means, step: None)
+    evaluation = SimpleNamespace(curve_steps=[50], curve=[np.array([1.0, 3.0])])  # a resumed run's first point
+    sink = TensorBoard(dashboard, 1000, SimpleNamespace(evaluation=evaluation), {}, figure=False)
+    exp = SimpleNamespace(t=50)
+    sink.on_start(exp)
+    sink.on_steps(exp, 49, 1)
+    assert written == []  # the resumed run's point was written by the process that took it
+    evaluation.curve_steps.append(100)
+    evaluation.curve.append(np.array([2.0, 6.0]))
+    exp.t = 100
+    sink.on_steps(exp, 99, 1)
+    assert written == [("eval/greedy_return", 100, 4.0)]
+    sink.on_steps(exp, 100, 1)
+    assert len(written) == 1  # once

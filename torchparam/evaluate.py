@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from typing import Any
@@ -132,6 +133,9 @@ class GreedyEvaluation(Sink):
             returns = self._returns(exp, self.episodes)
             self.curve_steps.append(exp.t)
             self.curve.append(returns.nanmean(1).float().cpu().numpy())
+            logging.getLogger("torchparam").info("step %d: greedy return %.3f (mean of %d runs, %d episodes each)",
+                                                 exp.t, float(np.nanmean(self.curve[-1])), len(self.curve[-1]),
+                                                 self.episodes)
 
     def load(self, arrays: dict[str, np.ndarray], upto: int) -> None:
         """Continue the curve of a resumed run from its ``metrics.npz`` (points up to step ``upto``)."""

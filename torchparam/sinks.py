@@ -125,10 +125,24 @@ class TensorBoard(Sink):
                  figure: bool = True, title: str = ""):
         self.dashboard, self.every, self.artifacts = dashboard, every, artifacts
         self.hparams, self.figure, self.title = hparams, figure, title
+        self.curve_written = 0  # points of the evaluation's learning curve already in TensorBoard
+
+    def on_start(self, exp: Experiment) -> None:
+        evaluation = self.artifacts.evaluation
+        self.curve_written = len(evaluation.curve) if evaluation is not None else 0  # a resume's, written before
 
     def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
         if exp.t // self.every > t0 // self.every:
             self._guarded(lambda: self.dashboard.write(self.means(exp), exp.t))
+        evaluation = self.artifacts.evaluation
+        if evaluation is not None and len(evaluation.curve) > self.curve_written:
+            self._guarded(lambda: self._write_curve(evaluation))
+
+    def _write_curve(self, evaluation: Any) -> None:
+        """The learning curve's new points, as they are taken: a long run shows its progress."""
+        for step, returns in list(zip(evaluation.curve_steps, evaluation.curve))[self.curve_written:]:
+            self.dashboard.writer.add_scalar("eval/greedy_return", float(np.nanmean(returns)), step)
+        self.curve_written = len(evaluation.curve)
 
     @staticmethod
     def means(exp: Experiment) -> dict[str, Any]:
@@ -154,8 +168,7 @@ class TensorBoard(Sink):
         self.dashboard.write(self.means(exp), exp.t)
         evaluation = self.artifacts.evaluation
         if evaluation is not None:
-            for step, returns in zip(evaluation.curve_steps, evaluation.curve):
-                self.dashboard.writer.add_scalar("eval/greedy_return", float(np.nanmean(returns)), step)
+            self._write_curve(evaluation)
             for key in ("final_greedy_return", "final_greedy_success"):
                 if key in evaluation.results:
                     self.dashboard.writer.add_scalar(f"eval/{key}", evaluation.results[key], exp.t)

@@ -20,7 +20,9 @@ _LAZY = {"GymAdapter": "torchparam.envs.gym_adapter", "ScaledParams": "torchpara
 #: Gymnasium environments of torchparam: id -> entry point. Each truncates its own episodes, so no
 #: ``TimeLimit`` is added. An entry whose module is not there (a part still being written) is left out.
 GYMNASIUM_ENVS = {"torchparam/Platform-v0": "torchparam.envs.platform:PlatformEnv",
-                  "torchparam/Goal-v0": "torchparam.envs.goal:GoalEnv"}
+                  "torchparam/Goal-v0": "torchparam.envs.goal:GoalEnv",
+                  "torchparam/Moving-v0": "torchparam.envs.hybrid:MovingEnv",
+                  "torchparam/Sliding-v0": "torchparam.envs.hybrid:SlidingEnv"}
 
 __all__ = ["EngagementTask", "GymAdapter", "MultiContextEngagement", "ScaledParams", "Schedule", "ScheduledTask",
            "StepResult", "TensorEnv", "check_env", "register_gymnasium_env", "register_gymnasium_envs"]
@@ -85,7 +87,7 @@ class _AfterGymnasium(importlib.abc.MetaPathFinder):
 
 
 def register_gymnasium_envs() -> None:
-    """Make ``gymnasium.make("torchparam/Platform-v0")`` (and ``"torchparam/Goal-v0"``) work, without importing
+    """Make ``gymnasium.make("torchparam/Platform-v0")`` (and the other :data:`GYMNASIUM_ENVS`) work, without importing
     Gymnasium before it is needed.
 
     If Gymnasium is imported already, the environments are registered now; otherwise they are

@@ -1,6 +1,11 @@
-"""Shared fixtures: tiny environments for tests."""
+"""Shared fixtures: tiny environments for tests, and loading a reference implementation under stand-in modules."""
 
 from __future__ import annotations
+
+import contextlib
+import sys
+import types
+from collections.abc import Iterator, Mapping
 
 import torch
 
@@ -44,3 +49,24 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@contextlib.contextmanager
+def stand_in_modules(src: str, modules: Mapping[str, types.ModuleType]) -> Iterator[None]:
+    """Import from the checkout ``src`` while ``modules`` stand in for packages it needs (old gym, pygame).
+
+    The reference implementations are written for gym < 0.26; only the few names they touch are given.
+    ``sys.modules`` and ``sys.path`` are restored afterwards, so no test sees the stand-ins.
+    """
+    saved = {name: sys.modules.get(name) for name in modules}
+    sys.modules.update(modules)
+    sys.path.insert(0, src)
+    try:
+        yield
+    finally:
+        sys.path.remove(src)
+        for name, module in saved.items():
+            if module is None:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = module

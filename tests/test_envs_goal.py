@@ -24,6 +24,8 @@ try:  # the package may not be installed: import from the checkout
 except ImportError:  # pragma: no cover - depends on how the tests are launched
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from conftest import stand_in_modules  # noqa: E402
+
 from torchparam.envs.goal import ENV_ID, GoalEnv, register_goal  # noqa: E402
 
 Z1, Z2 = np.zeros(1, np.float32), np.zeros(2, np.float32)
@@ -660,7 +662,6 @@ def _reference_goal_env():
     src = os.environ.get("GYM_GOAL_SRC")
     if not src or not Path(src, "gym_goal", "envs", "goal_env.py").exists():
         pytest.skip("set GYM_GOAL_SRC to a checkout of cycraig/gym-goal to compare with the reference itself")
-    stand_ins = {}
     gym = types.ModuleType("gym")
     gym.Env = object
     gym.spaces = gymnasium.spaces
@@ -669,21 +670,11 @@ def _reference_goal_env():
     gym.utils.seeding = types.SimpleNamespace(np_random=lambda seed=None: (np.random.RandomState(seed), seed))
     gym.envs = types.ModuleType("gym.envs")
     gym.envs.registration = types.SimpleNamespace(register=lambda **kwargs: None)
-    for name, module in {"gym": gym, "gym.spaces": gymnasium.spaces, "gym.error": gym.error, "gym.utils": gym.utils,
-                         "gym.utils.seeding": gym.utils.seeding, "gym.envs": gym.envs,
-                         "gym.envs.registration": gym.envs.registration, "pygame": types.ModuleType("pygame")}.items():
-        stand_ins[name] = sys.modules.get(name)
-        sys.modules[name] = module
-    sys.path.insert(0, src)
-    try:
+    stand_ins = {"gym": gym, "gym.spaces": gymnasium.spaces, "gym.error": gym.error, "gym.utils": gym.utils,
+                 "gym.utils.seeding": gym.utils.seeding, "gym.envs": gym.envs,
+                 "gym.envs.registration": gym.envs.registration, "pygame": types.ModuleType("pygame")}
+    with stand_in_modules(src, stand_ins):
         from gym_goal.envs.goal_env import GoalEnv as Reference
-    finally:
-        sys.path.remove(src)
-        for name, module in stand_ins.items():
-            if module is None:
-                sys.modules.pop(name, None)
-            else:
-                sys.modules[name] = module
 
     class FromGenerator:  # the reference's RandomState calls, served by a Gymnasium Generator
         def __init__(self, gen):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import types
 import warnings
 from pathlib import Path
@@ -15,6 +14,7 @@ import gymnasium
 import numpy as np
 import pytest
 import torch
+from conftest import stand_in_modules
 from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
 
@@ -466,19 +466,9 @@ def _reference_envs():
     gym.envs.registration = types.SimpleNamespace(register=lambda **kwargs: None)
     stand_ins = {"gym": gym, "gym.spaces": gym_spaces, "gym.utils": gym.utils, "gym.utils.seeding": gym.utils.seeding,
                  "gym.envs": gym.envs, "gym.envs.registration": gym.envs.registration}
-    saved = {name: sys.modules.get(name) for name in stand_ins}
-    sys.modules.update(stand_ins)
-    sys.path.insert(0, src)
-    try:
+    with stand_in_modules(src, stand_ins):
         from gym_hybrid.environments import MovingEnv as RefMoving
         from gym_hybrid.environments import SlidingEnv as RefSliding
-    finally:
-        sys.path.remove(src)
-        for name, module in saved.items():
-            if module is None:
-                sys.modules.pop(name, None)
-            else:
-                sys.modules[name] = module
 
     class Adapted:  # the reference, drawing from the Generator it is given, stepped like Restated
         def __init__(self, rng, sliding):

@@ -56,13 +56,15 @@ def server(run_dir, tmp_path_factory):
         while True:
             if proc.poll() is not None:
                 pytest.fail(f"tensorboard exited with {proc.returncode}:\n{log.read_text()}")
-            try:
-                if "env/engagement" in get(base, "/data/plugin/scalars/tags").get(".", {}):
+            try:  # loaded in the background, file by file: wait for the last step and the end-of-run summary
+                tags = get(base, "/data/plugin/scalars/tags").get(".", {})
+                if "summary/mean_engagement" in tags and "env/engagement" in tags and \
+                        len(get(base, "/data/plugin/scalars/scalars", run=".", tag="env/engagement")) == 300:
                     break
             except OSError:  # not listening yet (URLError and connection resets are OSErrors)
                 pass
             if time.monotonic() > deadline:
-                pytest.fail(f"tensorboard served no env/engagement within {STARTUP_S} s:\n{log.read_text()}")
+                pytest.fail(f"tensorboard served not all of the run within {STARTUP_S} s:\n{log.read_text()}")
             time.sleep(0.5)
         yield base
     finally:

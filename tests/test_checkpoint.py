@@ -62,11 +62,11 @@ def test_resume_continues_identically(tmp_path, explorer, keep):
     assert (part / ".hydra" / "config.yaml").is_file() and (part / ".hydra-resume" / "overrides.yaml").is_file()
 
 
-def test_resume_needs_more_steps_than_done(tmp_path):
+def test_resume_of_a_finished_run_needs_more_steps_than_done(tmp_path):
     assert run_cli("runs=1", "steps=50", "figure=false", f"hydra.run.dir={tmp_path}").returncode == 0
     res = run_cli(f"resume={tmp_path}", "steps=50")
     assert res.returncode == 2
-    assert "resume: steps must exceed the 50 steps already done, got steps=50" in res.stderr
+    assert "resume: the run already finished at step 50; steps must exceed it, got steps=50" in res.stderr
 
 
 def test_resume_from_a_directory_without_checkpoint_names_the_file(tmp_path):
@@ -286,6 +286,11 @@ def test_resume_config_refuses_overrides_that_change_the_checkpointed_run(tmp_pa
         checkpoint.resume_config(cfg, saved_state(tmp_path), ["steps=90", *overrides])
 
 
-def test_resume_needs_more_steps_than_the_checkpoint_holds(tmp_path):
-    with pytest.raises(ConfigError, match="resume: steps must exceed the 40 steps already done, got steps=40"):
-        checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"])
+def test_resume_needs_at_least_the_steps_the_checkpoint_holds(tmp_path):
+    with pytest.raises(ConfigError, match=r"resume: steps must be at least the 40 steps already done \(steps=40 "
+                                          r"finishes an interrupted run: its final evaluation and summary\), "
+                                          r"got steps=39"):
+        checkpoint.resume_config(compose_config("steps=39"), saved_state(tmp_path), ["steps=39"])
+    with pytest.raises(ConfigError, match="resume: the run already finished at step 40"):
+        checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"], finished=True)
+    assert checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"]).steps == 40

@@ -141,6 +141,40 @@ def test_a_signal_inside_a_step_takes_effect_at_the_step_boundary(tmp_path, monk
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
+def test_a_resume_at_the_steps_done_finishes_an_interrupted_run_without_training(tmp_path, monkeypatch):
+    """A stopped run plays no final evaluation; ``resume=DIR steps=T`` plays it and writes the summary, once."""
+    from torchparam.envs.platform import BatchedPlatform
+
+    args = ["env=platform", "runs=2", "steps=120", "figure=false", "evaluate.final_episodes=3"]
+    original, calls = BatchedPlatform.step, {"n": 0}
+
+    def step(self, action, generator=None):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, action, generator)
+
+    monkeypatch.setattr(BatchedPlatform, "step", step)
+    with pytest.raises(Interrupted) as info:
+        run_experiment(compose_config(*args), tmp_path)
+    monkeypatch.undo()
+    assert info.value.finish_command == f"python -m torchparam.run resume={tmp_path} steps=40"
+    stopped = json.loads((tmp_path / "summary.json").read_text())
+    assert stopped["status"] == "interrupted" and "final_greedy_return" not in stopped
+    reward = np.load(tmp_path / "metrics.npz")["reward"]
+    finish = [f"resume={tmp_path}", "steps=40"]
+    summary = run_experiment(compose_config(*finish), tmp_path, overrides=finish)
+    assert summary["status"] == "ok" and summary["env_steps"] == 40 and summary["steps_done"] == 40
+    assert len(summary["final_greedy_return_per_run"]) == 2
+    np.testing.assert_array_equal(np.load(tmp_path / "metrics.npz")["reward"], reward)  # no step was added
+    with pytest.raises(ConfigError, match="resume: the run already finished at step 40; steps must exceed it"):
+        run_experiment(compose_config(*finish), tmp_path, overrides=finish)
+    with pytest.raises(ConfigError, match=r"resume: steps must be at least the 40 steps already done \(steps=40 "
+                                          r"finishes an interrupted run.*got steps=39"):
+        run_experiment(compose_config(f"resume={tmp_path}", "steps=39"), tmp_path,
+                       overrides=[f"resume={tmp_path}", "steps=39"])
+
+
 def _small_files():
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG instead of killing
     resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))

@@ -73,6 +73,8 @@ def test_interrupt_saves_everything_and_prints_the_resume_command(tmp_path, sig,
 
     done = load_checkpoint(tmp_path / "checkpoint.pt")["t"]
     assert done == s["steps_done"] and np.load(tmp_path / "metrics.npz")["reward"].shape == (2, done)
+    assert f"to stop here with the final evaluation and summary: python -m torchparam.run resume={tmp_path} " \
+           f"steps={done}" in err
     res = run_cli(f"resume={tmp_path}", f"steps={done + 20}")
     assert res.returncode == 0, res.stderr
     assert np.load(tmp_path / "metrics.npz")["reward"].shape == (2, done + 20)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import signal
 import sys
 import threading
@@ -42,6 +43,10 @@ class Interrupted(Exception):
     @property
     def resume_command(self) -> str:
         return f"python -m torchparam.run resume={self.out_dir} steps={self.steps}"
+
+    @property
+    def finish_command(self) -> str:
+        return f"python -m torchparam.run resume={self.out_dir} steps={self.step}"
 
 
 def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool_dir: Path | None = None) -> Experiment:
@@ -128,7 +133,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
         if resuming:
             run_dir = resume_dir(cfg.resume)
             state = load_checkpoint(run_dir / CHECKPOINT)
-            cfg = resume_config(cfg, state, list(overrides))
+            cfg = resume_config(cfg, state, list(overrides), finished=finished_ok(run_dir))
         exp = build_experiment(cfg, spool_dir=out_dir / SPOOL)
         if state is not None:
             try:
@@ -215,6 +220,14 @@ def make_dashboard(exp: Experiment, out_dir: Path, points: int, config_yaml: str
             from error
     dashboard.written = written
     return dashboard
+
+
+def finished_ok(run_dir: Path) -> bool:
+    """Whether the run in ``run_dir`` ended normally, by its ``summary.json`` (unreadable: not finished)."""
+    try:
+        return json.loads((run_dir / "summary.json").read_text()).get("status") == "ok"
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def resume_dir(resume: str) -> Path:

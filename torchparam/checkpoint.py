@@ -239,18 +239,24 @@ class Steps(Mapping[str, np.ndarray]):
         return len(self.headers)
 
 
-def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[str] = ()) -> DictConfig:
+def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[str] = (),
+                  finished: bool = False) -> DictConfig:
     """The checkpointed run's config, with the keys a resume may change (:data:`RESUMABLE_KEYS`) taken from ``cfg``.
+
+    ``steps`` equal to the steps done finishes an interrupted run without training: its final greedy
+    evaluation and summary, which a stopped run does not play.
 
     Args:
         cfg: the config of the resuming call.
         state: from :func:`load_checkpoint`.
         overrides: the resuming call's overrides (Hydra's task overrides, ``"key=value"``, ``"+key=value"``,
             ``"~key"``, ``"group=option"``); those under ``hydra.`` are free.
+        finished: the checkpointed run ended normally (its ``summary.json`` says ``"status": "ok"``).
 
     Raises:
         ConfigError: an override changes a key outside :data:`RESUMABLE_KEYS` (the resume keeps the
-            checkpointed config), or ``steps`` does not exceed the steps already done.
+            checkpointed config), ``steps`` is below the steps already done, or equals them for a
+            finished run.
     """
     saved = OmegaConf.create(state["config"])
     changed = [_override_key(o) for o in overrides if not _resumable(_override_key(o))
@@ -259,8 +265,12 @@ def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[st
         raise ConfigError(f"resume: {sorted(set(changed))} cannot change on a resume: it continues the checkpointed "
                           f"run with its own config (see {Path(state.get('path', '.')).parent}/.hydra/config.yaml); "
                           f"to run with other values, start a new run without resume= (in another hydra.run.dir)")
-    if cfg.steps <= state["t"]:
-        raise ConfigError(f"resume: steps must exceed the {state['t']} steps already done, got steps={cfg.steps}")
+    if cfg.steps < state["t"]:
+        raise ConfigError(f"resume: steps must be at least the {state['t']} steps already done (steps={state['t']} "
+                          f"finishes an interrupted run: its final evaluation and summary), got steps={cfg.steps}")
+    if cfg.steps == state["t"] and finished:
+        raise ConfigError(f"resume: the run already finished at step {state['t']}; steps must exceed it, "
+                          f"got steps={cfg.steps}")
     for key in RESUMABLE_KEYS:
         value = OmegaConf.select(cfg, key, default=_ABSENT)
         if value is not _ABSENT:

@@ -94,6 +94,8 @@ def main(cfg: DictConfig) -> float | None:
     except Interrupted as stop:
         print(f"torchparam: {stop}; everything up to step {stop.step} is saved in {stop.out_dir}", file=sys.stderr)
         print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)
+        print(f"torchparam: to stop here with the final evaluation and summary: {stop.finish_command}",
+              file=sys.stderr)
         sys.exit(128 + int(stop.signum))
     except Exception as error:  # anything else: error.txt is written; in a multirun the other jobs go on
         if not _multirun() or _full_error():

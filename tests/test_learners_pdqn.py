@@ -69,6 +69,56 @@ def test_cacla_rule_learns_the_parameter_too():
     assert act.action.tolist() == [1] and abs(act.param[0, 0].item() - 0.5) < 0.2
 
 
+class TwoPeakTask(PeakTask):
+    """Action 1 pays 0.6 at x = -0.6 and 1.0 at x = 0.6, nothing between; the others 0.2."""
+
+    def step(self, action, generator=None):
+        x = action.param[:, 0]
+        peaks = torch.maximum(0.6 - 8 * (x + 0.6) ** 2, 1.0 - 8 * (x - 0.6) ** 2).clamp(min=0)
+        reward = torch.where(action.action == 1, peaks, torch.full((self.runs,), 0.2))
+        obs, yes = torch.ones(self.runs, 2), torch.ones(self.runs, dtype=torch.bool)
+        return StepResult(obs, reward, yes, ~yes, obs, {})
+
+
+def test_search_moves_each_action_toward_its_best_draw_where_it_beats_the_actor():
+    """A hand-made Q, -(x_k - t_k)^2: the direction of every slot against the draws, restated."""
+    space = ParamActionSpace(torch.tensor([[-1.0, -1.0], [0.0, 0.0]]), torch.tensor([[1.0, 1.0], [2.0, 2.0]]),
+                             sizes=[2, 1])
+    learner = PDQNLearner(2, 3, space, param_sizes=[2, 1], actor_search=5)
+    goal = torch.tensor([0.5, -0.5, 1.5])  # slots: action 0 owns 0 and 1, action 1 owns 2
+
+    def q_values(net, obs, params):
+        d = (params - goal) ** 2
+        return -torch.stack([d[..., 0] + d[..., 1], d[..., 2]], dim=-1)
+
+    learner.q_values = q_values
+    x = torch.tensor([[[0.4, -0.4, 1.4], [-1.0, 1.0, 0.0]], [[0.5, -0.5, 1.5], [0.0, 0.0, 2.0]]])  # [R, B, W]
+    obs = torch.zeros(2, 2, 3)
+    got = learner.search_direction(obs, x, torch.Generator().manual_seed(3))
+    draws = torch.rand(2, 2, 5, 3, generator=torch.Generator().manual_seed(3))
+    low, high = torch.tensor([-1.0, -1.0, 0.0]), torch.tensor([1.0, 1.0, 2.0])
+    cand = low + draws * (high - low)
+    for r in range(2):
+        for b in range(2):
+            for slots in ([0, 1], [2]):
+                values = [-float(((cand[r, b, m, slots] - goal[slots]) ** 2).sum()) for m in range(5)]
+                best = max(range(5), key=values.__getitem__)
+                own = -float(((x[r, b, slots] - goal[slots]) ** 2).sum())
+                want = max(values[best] - own, 0.0) * (cand[r, b, best, slots] - x[r, b, slots])
+                torch.testing.assert_close(got[r, b, slots], want)
+    assert got[1, 0].abs().max() == 0  # the actor already at the peak: no draw beats it
+
+
+@pytest.mark.parametrize("search, near", [(0, -0.6), (16, 0.6)])
+def test_search_leaves_a_local_peak_where_the_gradient_stays(search, near):
+    """Started on the lower peak, the gradient rule stays there; the draws find the higher one."""
+    learner = _learner(1, actor_search=search, epsilon_episodes=50)
+    learner.set_initial_params(torch.tensor([0.0, -0.6, 0.0]))
+    _train(learner, TwoPeakTask(1), 600)
+    act = learner.act(torch.ones(1, 2), explore=False)
+    assert act.action.tolist() == [1] and abs(act.param[0, 0].item() - near) < 0.15
+
+
 def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 150) -> None:
     data = torch.Generator().manual_seed(data_seed)
     draws = torch.Generator().manual_seed(7)
@@ -87,7 +137,8 @@ def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 
 
 
 @pytest.mark.parametrize("opts", [{}, {"n_step": 3, "beta": 0.5, "actor_rule": "cacla", "optimizer": "sgd"},
-                                  {"target_update": "hard", "target_period": 20, "multipass": False, "loss": "huber"}])
+                                  {"target_update": "hard", "target_period": 20, "multipass": False, "loss": "huber"},
+                                  {"actor_search": 4}])
 def test_runs_are_independent_bitwise(opts):
     """Changing run 1's data leaves run 0's weights, optimiser moments and targets bit for bit the same."""
     a = _learner(2, gamma=0.9, learning_starts=32, **opts)
@@ -149,6 +200,8 @@ def test_config_errors_name_the_key():
         PDQNLearner(1, 2, space, param_sizes=[1, 1])
     with pytest.raises(ConfigError, match="beta must be .*, got 2"):
         PDQNLearner(1, 2, space, beta=2)
+    with pytest.raises(ConfigError, match="actor_search must be .*, got -1"):
+        PDQNLearner(1, 2, space, actor_search=-1)
 
 
 def test_resume_from_state_dict_continues_identically():

@@ -157,6 +157,7 @@ class PDQNAgentConfig:
     target_period: int = 1000
     clip_grad: float = 10.0  # per-run gradient norm bound (0: none)
     actor_rule: str = "pdqn"  # pdqn: ascend sum_k Q(s, k, x(s)); cacla: toward better executed parameters
+    actor_search: int = 0  # M > 0: also toward the best of M uniform draws under Q (Goal's two-peaked shots)
     inverting_gradients: bool = True
     shared: bool = False  # one learner fed by the R environment copies (else R independent learners)
     prioritized: bool = False  # proportional prioritized replay (Schaul et al. 2016) instead of uniform

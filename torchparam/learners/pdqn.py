@@ -35,7 +35,10 @@ class PDQNLearner(nn.Module):
     - **actor** :class:`~torchparam.learners.networks.ParamActor`: x(s) for all actions; trained to ascend
       ``sum_k Q(s, k, x(s))`` with MP-DQN's inverting gradients for the bounds (``actor_rule="pdqn"``),
       or toward executed parameters whose target beat Q(s, k, x_k(s)), scaled by that advantage
-      (``actor_rule="cacla"``);
+      (``actor_rule="cacla"``); with ``actor_search=M``, also toward the best of M parameters drawn
+      uniformly in the bounds, where Q says it beats the actor's own (amortized maximisation, Van de
+      Wiele et al. 2020): a gradient alone stalls where Q has several peaks in x, as Goal's shots
+      to either side of the keeper give it;
     - **replay** :class:`~torchparam.learners.replay.RunReplay` (``[R, capacity, ...]``), **targets**
       ``r + gamma^m max_k Q'(s_m, k, x'(s_m))`` over n-step windows, mixed with the Monte-Carlo return
       by ``beta`` (MP-DQN's ``pdqn_nstep``);
@@ -86,6 +89,10 @@ class PDQNLearner(nn.Module):
         target_update: ``polyak`` (``tau_q``, ``tau_actor``) or ``hard`` (copies every ``target_period`` updates).
         clip_grad: per-run gradient norm bound (0: none).
         actor_rule: ``pdqn`` or ``cacla``.
+        actor_search: M > 0 adds to the actor's ascent, per minibatch state and action k,
+            ``max(A, 0) * (c_k - x_k(s)) / B`` with ``c`` the best under Q of M uniform draws in the bounds
+            and ``A = Q(s, k, c_k) - Q(s, k, x_k(s))`` (0: none, MP-DQN). It costs M extra Q forward
+            passes per minibatch state.
         inverting_gradients: scale the actor's ascent directions by the distance to the bound they
             move toward (else they are used as they are).
         obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).
@@ -122,7 +129,8 @@ class PDQNLearner(nn.Module):
                  lr_q: float = 1e-3, lr_actor: float = 1e-4, optimizer: Literal["adam", "sgd"] = "adam",
                  loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
-                 actor_rule: Literal["pdqn", "cacla"] = "pdqn", inverting_gradients: bool = True,
+                 actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
+                 inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
                  ou_sigma: float = 1e-4, random_params: bool = False, shared: bool = False,
@@ -157,6 +165,7 @@ class PDQNLearner(nn.Module):
         self.target_period = integer("target_period", target_period, ge=1)
         self.clip_grad = number("clip_grad", clip_grad, ge=0)
         self.actor_rule = choice("actor_rule", actor_rule, ACTOR_RULES)
+        self.actor_search = integer("actor_search", actor_search, ge=0)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
 
         # the all-actions parameter vector: action k owns slots offset_k .. offset_k + size_k
@@ -343,6 +352,8 @@ class PDQNLearner(nn.Module):
                     own = self.q_values(self.q, b.obs, x.detach()).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
                     mask = self.owner[b.action]  # [R, B, W]: the executed action's slots
                     ascent = cacla_direction(b.params * mask, x.detach() * mask, target - own) / b.reward.shape[1]
+            if self.actor_search:
+                ascent = ascent + self.search_direction(b.obs, x.detach(), generator) / x.shape[1]
             grads = torch.autograd.grad(x, a_params, grad_outputs=-ascent)
         a_norm = clip_per_run_(grads, self.clip_grad)
         for p, g in zip(a_params, grads):
@@ -358,6 +369,33 @@ class PDQNLearner(nn.Module):
             polyak_update(self.actor_target, self.actor, 1.0)
         stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
         self.stats = {key: value.expand(self.runs) for key, value in stats.items()}  # [R] in shared mode too
+
+    @torch.no_grad()
+    def search_direction(self, obs: Tensor, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """``[nets, B, W]``: for every state and action k, ``max(A, 0) * (c_k - x_k)`` on k's slots.
+
+        ``c`` is the best under Q of ``actor_search`` all-actions vectors drawn uniformly in the bounds;
+        each action's value sees only its own slots (multi-pass), so one draw serves every action, and
+        ``A = Q(s, k, c_k) - Q(s, k, x_k)``.
+
+        Args:
+            obs: ``[nets, B, S]`` observations (scaled as the networks see them).
+            x: ``[nets, B, W]`` the actor's parameters at them.
+            generator: source of the draws.
+        """
+        n, b, w = x.shape
+        m, k = self.actor_search, self.num_actions
+        draws = torch.rand(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
+        candidates = self.param_low + draws * (self.param_high - self.param_low)  # [n, B, M, W]
+        both = torch.cat([x.unsqueeze(2), candidates], dim=2).reshape(n, b * (m + 1), w)
+        states = obs.unsqueeze(2).expand(n, b, m + 1, obs.shape[-1]).reshape(n, b * (m + 1), -1)
+        q = self.q_values(self.q, states, both).reshape(n, b, m + 1, k)
+        best_q, best = q[:, :, 1:].max(dim=2)  # [n, B, K]
+        advantage = (best_q - q[:, :, 0]).clamp(min=0)
+        picked = candidates.gather(2, best.unsqueeze(-1).expand(n, b, k, w))  # [n, B, K, W]: draw best for k
+        owner = self.owner.to(x.dtype)  # [K, W]: each slot belongs to one action
+        target = (picked * owner).sum(2)
+        return (advantage.unsqueeze(-1) * owner).sum(2) * (target - x)
 
     def get_extra_state(self) -> dict:
         """Saved in ``state_dict``: the update count and both optimisers' states (a checkpoint resumes exactly)."""

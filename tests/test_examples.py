@@ -90,3 +90,17 @@ def test_custom_explorer_runs_and_sweeps_from_the_command_line_on_hydras_search_
                           "explorer=count_bonus", "+sweep.explorer.counts=[1]", f"hydra.run.dir={tmp_path / 'x'}"],
                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and "sweep.explorer.counts: not a per-run hyper-parameter" in res.stderr
+
+
+def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
+    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
+        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={tmp_path}")
+    out = run("examples/actor_gap.py", str(tmp_path), "--episodes", "3", "--draws", "8")
+    assert f"{tmp_path} at step 200: 3 greedy episodes per run, 8 draws per state" in out
+    lines = [line for line in out.splitlines() if line.startswith("run ")]
+    assert len(lines) == 2
+    for r, line in enumerate(lines):
+        gap, actor, draws, s_actor, s_draws = map(float, re.match(
+            rf"run {r}: gap (\S+) \(scaled reward; over \d+ states\), greedy return (\S+) with the actor, (\S+) "
+            r"with the draws; success (\S+) and (\S+)$", line).groups())
+        assert gap >= 0 and 0 <= s_actor <= 1 and 0 <= s_draws <= 1 and actor <= 50 and draws <= 50

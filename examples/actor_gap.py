@@ -1,0 +1,119 @@
+"""How far a P-DQN actor stands below its own Q-head: a diagnosis of a checkpointed ``agent=pdqn`` run.
+
+The greedy policy plays ``argmax_k Q(s, k, x_k(s))`` with the actor's parameters x(s). If Q rates other
+parameters higher where the policy goes, the actor, not the critic, holds the score back: a gradient
+rule stops on the nearest peak of Q in x, and ``agent.actor_search=M`` is the remedy
+(docs/DEEP.md). For every run this prints
+
+- the **gap**: over states the greedy policy visits, how much more Q gives the best of ``--draws``
+  uniform parameter draws than the actor's own parameters, for the action it takes (scaled reward);
+- the greedy return and success of the actor, and of the same Q choosing among the draws as it acts.
+
+    python -m torchparam.run experiment=bench_goal runs=3 hydra.run.dir=outputs/goal
+    python examples/actor_gap.py outputs/goal --episodes 200 --draws 64
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+import torchparam.run  # noqa: F401  (registers the config schemas)
+from torchparam.app import build_experiment
+from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore
+from torchparam.config import build
+from torchparam.spaces import ParamAction
+
+
+def load_run(run_dir: Path):
+    """The config and the experiment of ``run_dir``, restored to its checkpoint."""
+    state = load_checkpoint(run_dir / CHECKPOINT)
+    cfg = OmegaConf.create(state["config"])
+    exp = build_experiment(cfg)
+    restore(exp, state, run_dir / "metrics.npz")
+    if not hasattr(exp.agent, "learner"):
+        raise SystemExit(f"{run_dir} is not an agent=pdqn run")
+    return cfg, exp
+
+
+@torch.no_grad()
+def draws_q(learner, obs: torch.Tensor, draws: int, generator: torch.Generator):
+    """Q of the actor's parameters and of ``draws`` uniform all-actions vectors: ``[R, draws + 1, K]``."""
+    s = learner.to_nets(learner.scale_obs(obs))  # [nets, R / nets, S]
+    x = learner.actor(s).clamp(learner.param_low, learner.param_high)
+    n, b, w = x.shape
+    u = torch.rand(n, b, draws, w, generator=generator)
+    candidates = torch.cat([x.unsqueeze(2), learner.param_low + u * (learner.param_high - learner.param_low)], 2)
+    states = s.unsqueeze(2).expand(n, b, draws + 1, s.shape[-1])
+    q = learner.q_values(learner.q, states.reshape(n, -1, s.shape[-1]), candidates.reshape(n, -1, w))
+    return q.reshape(n * b, draws + 1, -1), candidates.reshape(n * b, draws + 1, w)
+
+
+def search_policy(learner, draws: int, generator: torch.Generator):
+    """Greedy on Q over the actor's parameters and the draws, action by action."""
+    def act(obs: torch.Tensor) -> ParamAction:
+        q, candidates = draws_q(learner, obs, draws, generator)
+        best_q, best = q.max(dim=1)  # [R, K]
+        action = best_q.argmax(dim=1)
+        rows = torch.arange(obs.shape[0])
+        params = candidates[rows, best[rows, action]]  # the draw that is best for the chosen action
+        return ParamAction(action, learner.env_params(action, params))
+    return act
+
+
+def play(policy, env, episodes: int, generator: torch.Generator, on_step=None) -> np.ndarray:
+    """``[R, episodes]`` returns of ``policy`` on ``env``; ``on_step(obs, action)`` sees every step."""
+    obs, returns = env.reset(generator), [[] for _ in range(env.runs)]
+    while min(len(r) for r in returns) < episodes:
+        action = policy(obs)
+        if on_step is not None:
+            on_step(obs, action)
+        result = env.step(action, generator)
+        for r, value in enumerate(result.info["episode_return"].tolist()):
+            if value == value and len(returns[r]) < episodes:
+                returns[r].append(value)
+        obs = result.obs
+    return np.array(returns)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--episodes", type=int, default=100, help="greedy episodes per run and policy")
+    parser.add_argument("--draws", type=int, default=64, help="uniform parameter draws per state")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    cfg, exp = load_run(args.run_dir)
+    learner, runs = exp.agent.learner, int(cfg.runs)
+    success = cfg.evaluate.get("success_return")
+    gaps: list[list[float]] = [[] for _ in range(runs)]
+    gen = torch.Generator().manual_seed(args.seed)
+
+    def record_gap(obs, action):
+        q, _ = draws_q(learner, obs, args.draws, gen)
+        k = action.action
+        rows = torch.arange(obs.shape[0])
+        gap = q[rows, 1:, k].max(dim=1).values - q[rows, 0, k]
+        for r in range(runs):
+            gaps[r].append(max(float(gap[r]), 0.0))
+
+    env = lambda: build(cfg.env, runs=runs, device=torch.device("cpu"))  # noqa: E731
+    actor = play(exp.agent.greedy, env(), args.episodes, torch.Generator().manual_seed(args.seed), record_gap)
+    search = play(search_policy(learner, args.draws, gen), env(), args.episodes,
+                  torch.Generator().manual_seed(args.seed))
+    print(f"{args.run_dir} at step {exp.t}: {args.episodes} greedy episodes per run, {args.draws} draws per state")
+    for r in range(runs):
+        line = (f"run {r}: gap {np.mean(gaps[r]):.4f} (scaled reward; over {len(gaps[r])} states), "
+                f"greedy return {actor[r].mean():.2f} with the actor, {search[r].mean():.2f} with the draws")
+        if success is not None:
+            line += (f"; success {np.mean(actor[r] >= success):.3f} and {np.mean(search[r] >= success):.3f}")
+        print(line)
+
+
+if __name__ == "__main__":
+    main()

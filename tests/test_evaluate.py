@@ -84,25 +84,27 @@ def test_bad_evaluation_settings_are_refused_by_name(key, value):
 
 
 def test_the_cli_writes_the_curve_and_the_final_greedy_scores(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "torchparam.run", "env=platform", "runs=2", "steps=200", "figure=false",
-                          "evaluate.every=100", "evaluate.episodes=5", "evaluate.final_episodes=10",
+    # short: a batched Platform step of a random policy takes ~0.2 s at 2 runs (~70 substeps of small tensor ops)
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "env=platform", "env.max_steps=10", "runs=2",
+                          "steps=40", "figure=false",
+                          "evaluate.every=20", "evaluate.episodes=2", "evaluate.final_episodes=3",
                           "evaluate.success_return=0.99", f"hydra.run.dir={tmp_path}"],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["env_steps"] == 200 and len(s["final_greedy_return_per_run"]) == 2
+    assert s["env_steps"] == 40 and len(s["final_greedy_return_per_run"]) == 2
     assert s["final_greedy_return"] == pytest.approx(np.mean(s["final_greedy_return_per_run"]))
     assert 0.0 <= s["final_greedy_success"] <= 1.0
     d = np.load(tmp_path / "metrics.npz")
-    assert d["eval_step"].tolist() == [100, 200] and d["eval_greedy_return"].shape == (2, 2)
+    assert d["eval_step"].tolist() == [20, 40] and d["eval_greedy_return"].shape == (2, 2)
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     ea = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0})
     ea.Reload()
     curve = [(e.step, e.value) for e in ea.Scalars("eval/greedy_return")]
-    assert curve == [(100, pytest.approx(d["eval_greedy_return"][:, 0].mean())),
-                     (200, pytest.approx(d["eval_greedy_return"][:, 1].mean()))]
-    assert "step 100: greedy return" in res.stdout and "(mean of 2 runs, 5 episodes each)" in res.stdout
+    assert curve == [(20, pytest.approx(d["eval_greedy_return"][:, 0].mean())),
+                     (40, pytest.approx(d["eval_greedy_return"][:, 1].mean()))]
+    assert "step 20: greedy return" in res.stdout and "(mean of 2 runs, 2 episodes each)" in res.stdout
 
 
 def test_each_curve_point_reaches_tensorboard_when_it_is_taken_not_at_the_end():

@@ -80,33 +80,43 @@ class TwoPeakTask(PeakTask):
         return StepResult(obs, reward, yes, ~yes, obs, {})
 
 
-def test_search_moves_each_action_toward_its_best_draw_where_it_beats_the_actor():
-    """A hand-made Q, -(x_k - t_k)^2: the direction of every slot against the draws, restated."""
+@pytest.mark.parametrize("multipass", [True, False])
+def test_search_moves_each_action_toward_its_best_draw_where_it_beats_the_actor(multipass):
+    """A hand-made Q: the direction of every slot against the draws, restated loop by loop.
+
+    Multi-pass, action k's value sees only its slots, -(x_k - t_k)^2. Single pass it sees all of them
+    (action 1's value also falls with action 0's slots), so each action's draws keep the actor's other slots.
+    """
     space = ParamActionSpace(torch.tensor([[-1.0, -1.0], [0.0, 0.0]]), torch.tensor([[1.0, 1.0], [2.0, 2.0]]),
                              sizes=[2, 1])
-    learner = PDQNLearner(2, 3, space, param_sizes=[2, 1], actor_search=5)
+    learner = PDQNLearner(2, 3, space, param_sizes=[2, 1], actor_search=5, multipass=multipass)
     goal = torch.tensor([0.5, -0.5, 1.5])  # slots: action 0 owns 0 and 1, action 1 owns 2
+    coupling = 0.0 if multipass else 0.3
 
-    def q_values(net, obs, params):
+    def value(params):  # [..., W] -> [..., K]
         d = (params - goal) ** 2
-        return -torch.stack([d[..., 0] + d[..., 1], d[..., 2]], dim=-1)
+        return -torch.stack([d[..., 0] + d[..., 1], d[..., 2] + coupling * (params[..., 0] - 1.0) ** 2], dim=-1)
 
-    learner.q_values = q_values
-    x = torch.tensor([[[0.4, -0.4, 1.4], [-1.0, 1.0, 0.0]], [[0.5, -0.5, 1.5], [0.0, 0.0, 2.0]]])  # [R, B, W]
-    obs = torch.zeros(2, 2, 3)
-    got = learner.search_direction(obs, x, torch.Generator().manual_seed(3))
+    learner.q_values = lambda net, obs, params: value(params)
+    x = torch.tensor([[[0.4, -0.4, 1.4], [-1.0, 1.0, 0.0]], [[0.5, -0.5, 1.5], [0.9, 0.0, 2.0]]])  # [R, B, W]
+    got = learner.search_direction(torch.zeros(2, 2, 3), x, torch.Generator().manual_seed(3))
     draws = torch.rand(2, 2, 5, 3, generator=torch.Generator().manual_seed(3))
     low, high = torch.tensor([-1.0, -1.0, 0.0]), torch.tensor([1.0, 1.0, 2.0])
     cand = low + draws * (high - low)
     for r in range(2):
         for b in range(2):
-            for slots in ([0, 1], [2]):
-                values = [-float(((cand[r, b, m, slots] - goal[slots]) ** 2).sum()) for m in range(5)]
-                best = max(range(5), key=values.__getitem__)
-                own = -float(((x[r, b, slots] - goal[slots]) ** 2).sum())
-                want = max(values[best] - own, 0.0) * (cand[r, b, best, slots] - x[r, b, slots])
+            for k, slots in enumerate(([0, 1], [2])):
+                tried = []
+                for j in range(5):
+                    c = x[r, b].clone()
+                    c[slots] = cand[r, b, j, slots]
+                    tried.append(float(value(c)[k]))
+                best = max(range(5), key=tried.__getitem__)
+                own = float(value(x[r, b])[k])
+                want = max(tried[best] - own, 0.0) * (cand[r, b, best, slots] - x[r, b, slots])
                 torch.testing.assert_close(got[r, b, slots], want)
     assert got[1, 0].abs().max() == 0  # the actor already at the peak: no draw beats it
+    assert got.abs().sum() > 0
 
 
 @pytest.mark.parametrize("search, near", [(0, -0.6), (16, 0.6)])
@@ -138,7 +148,7 @@ def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 
 
 @pytest.mark.parametrize("opts", [{}, {"n_step": 3, "beta": 0.5, "actor_rule": "cacla", "optimizer": "sgd"},
                                   {"target_update": "hard", "target_period": 20, "multipass": False, "loss": "huber"},
-                                  {"actor_search": 4}])
+                                  {"actor_search": 4}, {"actor_search": 3, "multipass": False}])
 def test_runs_are_independent_bitwise(opts):
     """Changing run 1's data leaves run 0's weights, optimiser moments and targets bit for bit the same."""
     a = _learner(2, gamma=0.9, learning_starts=32, **opts)

@@ -374,9 +374,10 @@ class PDQNLearner(nn.Module):
     def search_direction(self, obs: Tensor, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """``[nets, B, W]``: for every state and action k, ``max(A, 0) * (c_k - x_k)`` on k's slots.
 
-        ``c`` is the best under Q of ``actor_search`` all-actions vectors drawn uniformly in the bounds;
-        each action's value sees only its own slots (multi-pass), so one draw serves every action, and
-        ``A = Q(s, k, c_k) - Q(s, k, x_k)``.
+        ``c_k`` is the best under ``Q(s, k, .)`` of ``actor_search`` uniform draws in k's bounds, and
+        ``A = Q(s, k, c_k) - Q(s, k, x_k)``. Multi-pass: each action's value sees only its own slots,
+        so one all-actions draw serves every action. Single pass: each action's draws keep the actor's
+        parameters in the other actions' slots (K times the evaluations).
 
         Args:
             obs: ``[nets, B, S]`` observations (scaled as the networks see them).
@@ -385,15 +386,23 @@ class PDQNLearner(nn.Module):
         """
         n, b, w = x.shape
         m, k = self.actor_search, self.num_actions
+        owner = self.owner.to(x.dtype)  # [K, W]: each slot belongs to one action
         draws = torch.rand(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
         candidates = self.param_low + draws * (self.param_high - self.param_low)  # [n, B, M, W]
-        both = torch.cat([x.unsqueeze(2), candidates], dim=2).reshape(n, b * (m + 1), w)
-        states = obs.unsqueeze(2).expand(n, b, m + 1, obs.shape[-1]).reshape(n, b * (m + 1), -1)
-        q = self.q_values(self.q, states, both).reshape(n, b, m + 1, k)
-        best_q, best = q[:, :, 1:].max(dim=2)  # [n, B, K]
-        advantage = (best_q - q[:, :, 0]).clamp(min=0)
-        picked = candidates.gather(2, best.unsqueeze(-1).expand(n, b, k, w))  # [n, B, K, W]: draw best for k
-        owner = self.owner.to(x.dtype)  # [K, W]: each slot belongs to one action
+        if self.multipass:
+            tried = candidates
+        else:  # candidate (k, j): the actor's parameters with k's slots from draw j
+            mine = x[:, :, None, None, :]
+            tried = (mine + owner[:, None, :] * (candidates[:, :, None] - mine)).reshape(n, b, k * m, w)
+        both = torch.cat([x.unsqueeze(2), tried], dim=2)
+        states = obs.unsqueeze(2).expand(n, b, both.shape[2], obs.shape[-1])
+        q = self.q_values(self.q, states.reshape(n, -1, obs.shape[-1]), both.reshape(n, -1, w))
+        q = q.reshape(n, b, both.shape[2], k)
+        own = q[:, :, 0]  # [n, B, K]
+        drawn = q[:, :, 1:] if self.multipass else q[:, :, 1:].reshape(n, b, k, m, k).diagonal(dim1=2, dim2=4)
+        best_q, best = drawn.max(dim=2)  # [n, B, K]: the best draw of each action
+        advantage = (best_q - own).clamp(min=0)
+        picked = candidates.gather(2, best.unsqueeze(-1).expand(n, b, k, w))  # [n, B, K, W]
         target = (picked * owner).sum(2)
         return (advantage.unsqueeze(-1) * owner).sum(2) * (target - x)
 

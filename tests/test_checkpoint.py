@@ -292,5 +292,10 @@ def test_resume_needs_at_least_the_steps_the_checkpoint_holds(tmp_path):
                                           r"got steps=39"):
         checkpoint.resume_config(compose_config("steps=39"), saved_state(tmp_path), ["steps=39"])
     with pytest.raises(ConfigError, match="resume: the run already finished at step 40"):
-        checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"], finished=True)
-    assert checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"]).steps == 40
+        checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"], ended="ok")
+    with pytest.raises(ConfigError, match=r"resume: the run failed at step 40 \(see error.txt\); steps=40 would "
+                                          "only evaluate its failed state"):
+        checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"], ended="failed")
+    for ended in ("interrupted", None):
+        cfg = checkpoint.resume_config(compose_config("steps=40"), saved_state(tmp_path), ["steps=40"], ended=ended)
+        assert cfg.steps == 40

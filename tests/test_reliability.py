@@ -158,6 +158,7 @@ def test_a_resume_at_the_steps_done_finishes_an_interrupted_run_without_training
     with pytest.raises(Interrupted) as info:
         run_experiment(compose_config(*args), tmp_path)
     monkeypatch.undo()
+    assert info.value.saved == 40
     assert info.value.finish_command == f"python -m torchparam.run resume={tmp_path} steps=40"
     stopped = json.loads((tmp_path / "summary.json").read_text())
     assert stopped["status"] == "interrupted" and "final_greedy_return" not in stopped
@@ -173,6 +174,33 @@ def test_a_resume_at_the_steps_done_finishes_an_interrupted_run_without_training
                                           r"finishes an interrupted run.*got steps=39"):
         run_experiment(compose_config(f"resume={tmp_path}", "steps=39"), tmp_path,
                        overrides=[f"resume={tmp_path}", "steps=39"])
+
+
+def test_without_a_checkpoint_an_interrupted_run_offers_no_resume(tmp_path, monkeypatch):
+    original, calls = EngagementTask.step, {"n": 0}
+
+    def step(self, action, generator=None):
+        calls["n"] += 1
+        if calls["n"] == 10:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, action, generator)
+
+    monkeypatch.setattr(EngagementTask, "step", step)
+    with pytest.raises(Interrupted) as info:
+        run_experiment(compose_config("checkpoint=false"), tmp_path)
+    assert info.value.step == 10 and info.value.saved is None and info.value.finish_command is None
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_ended_as_reads_the_status_only_of_the_summary_of_that_step(tmp_path):
+    from torchparam.app import ended_as
+
+    assert ended_as(tmp_path, 100) is None  # no summary (a process killed with SIGKILL)
+    (tmp_path / "summary.json").write_text(json.dumps({"status": "ok", "steps_done": 100}))
+    assert ended_as(tmp_path, 100) == "ok"
+    assert ended_as(tmp_path, 150) is None  # a later resume was killed after its checkpoint at 150
+    (tmp_path / "summary.json").write_text("{not json")
+    assert ended_as(tmp_path, 100) is None
 
 
 def _small_files():

@@ -36,17 +36,20 @@ SPOOL = ".metrics.spool"
 class Interrupted(Exception):
     """The run was stopped by SIGINT or SIGTERM after saving everything; carries what is needed to resume."""
 
-    def __init__(self, out_dir: Path, step: int, steps: int, signum: int):
+    def __init__(self, out_dir: Path, step: int, steps: int, signum: int, saved: int | None = None):
         super().__init__(f"interrupted by signal {signum} at step {step} of {steps}")
         self.out_dir, self.step, self.steps, self.signum = out_dir, step, steps, signum
+        #: the step of the checkpoint on disk (None: none was written); below ``step`` after a second signal
+        self.saved = saved
 
     @property
     def resume_command(self) -> str:
         return f"python -m torchparam.run resume={self.out_dir} steps={self.steps}"
 
     @property
-    def finish_command(self) -> str:
-        return f"python -m torchparam.run resume={self.out_dir} steps={self.step}"
+    def finish_command(self) -> str | None:
+        """The command that plays the final evaluation at the checkpoint's step (None: no checkpoint)."""
+        return None if self.saved is None else f"python -m torchparam.run resume={self.out_dir} steps={self.saved}"
 
 
 def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool_dir: Path | None = None) -> Experiment:
@@ -133,7 +136,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
         if resuming:
             run_dir = resume_dir(cfg.resume)
             state = load_checkpoint(run_dir / CHECKPOINT)
-            cfg = resume_config(cfg, state, list(overrides), finished=finished_ok(run_dir))
+            cfg = resume_config(cfg, state, list(overrides), ended=ended_as(run_dir, int(state["t"])))
         exp = build_experiment(cfg, spool_dir=out_dir / SPOOL)
         if state is not None:
             try:
@@ -157,6 +160,8 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
     every = int(cfg.checkpoint_every) if cfg.checkpoint and cfg.checkpoint_every else int(cfg.flush_every)
     checkpointer = Checkpointer(out_dir, artifacts, config_yaml, lambda: exp.t,
                                 every=int(cfg.checkpoint_every) if cfg.checkpoint else 0, at_end=bool(cfg.checkpoint))
+    if state is not None:
+        checkpointer.saved_at = int(state["t"])
     explorer_name = cfg.explorer._target_.rsplit(".", 1)[-1]
     exp.sinks += [*([evaluation] if evaluation is not None else []),
                   Progress(bool(cfg.progress), tty=sys.stderr.isatty()), artifacts, checkpointer,
@@ -186,7 +191,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
         write_failure(out_dir, errors[0])
         raise errors[0]
     if status == "interrupted":
-        raise Interrupted(out_dir, exp.t, exp.steps, stop.received or signal.SIGINT)
+        raise Interrupted(out_dir, exp.t, exp.steps, stop.received or signal.SIGINT, saved=checkpointer.saved_at)
     return artifacts.summary
 
 
@@ -222,12 +227,16 @@ def make_dashboard(exp: Experiment, out_dir: Path, points: int, config_yaml: str
     return dashboard
 
 
-def finished_ok(run_dir: Path) -> bool:
-    """Whether the run in ``run_dir`` ended normally, by its ``summary.json`` (unreadable: not finished)."""
+def ended_as(run_dir: Path, step: int) -> str | None:
+    """How the run in ``run_dir`` ended at ``step``, by its ``summary.json``: ``"ok"``, ``"failed"``, ...
+
+    None when the summary is unreadable or describes another step (a process killed after a later one).
+    """
     try:
-        return json.loads((run_dir / "summary.json").read_text()).get("status") == "ok"
-    except (OSError, ValueError, AttributeError):
-        return False
+        summary = json.loads((run_dir / "summary.json").read_text())
+        return summary["status"] if summary.get("steps_done") == step else None
+    except (OSError, ValueError, AttributeError, KeyError, TypeError):
+        return None
 
 
 def resume_dir(resume: str) -> Path:

@@ -240,7 +240,7 @@ class Steps(Mapping[str, np.ndarray]):
 
 
 def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[str] = (),
-                  finished: bool = False) -> DictConfig:
+                  ended: str | None = None) -> DictConfig:
     """The checkpointed run's config, with the keys a resume may change (:data:`RESUMABLE_KEYS`) taken from ``cfg``.
 
     ``steps`` equal to the steps done finishes an interrupted run without training: its final greedy
@@ -251,12 +251,13 @@ def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[st
         state: from :func:`load_checkpoint`.
         overrides: the resuming call's overrides (Hydra's task overrides, ``"key=value"``, ``"+key=value"``,
             ``"~key"``, ``"group=option"``); those under ``hydra.`` are free.
-        finished: the checkpointed run ended normally (its ``summary.json`` says ``"status": "ok"``).
+        ended: how the run ended at the checkpoint's step (its ``summary.json``'s ``status``: ``"ok"``,
+            ``"failed"``, ``"interrupted"``; None: unknown).
 
     Raises:
         ConfigError: an override changes a key outside :data:`RESUMABLE_KEYS` (the resume keeps the
             checkpointed config), ``steps`` is below the steps already done, or equals them for a
-            finished run.
+            run that finished or failed there.
     """
     saved = OmegaConf.create(state["config"])
     changed = [_override_key(o) for o in overrides if not _resumable(_override_key(o))
@@ -268,9 +269,12 @@ def resume_config(cfg: DictConfig, state: dict[str, Any], overrides: Sequence[st
     if cfg.steps < state["t"]:
         raise ConfigError(f"resume: steps must be at least the {state['t']} steps already done (steps={state['t']} "
                           f"finishes an interrupted run: its final evaluation and summary), got steps={cfg.steps}")
-    if cfg.steps == state["t"] and finished:
+    if cfg.steps == state["t"] and ended == "ok":
         raise ConfigError(f"resume: the run already finished at step {state['t']}; steps must exceed it, "
                           f"got steps={cfg.steps}")
+    if cfg.steps == state["t"] and ended == "failed":
+        raise ConfigError(f"resume: the run failed at step {state['t']} (see error.txt); steps={cfg.steps} would "
+                          f"only evaluate its failed state")
     for key in RESUMABLE_KEYS:
         value = OmegaConf.select(cfg, key, default=_ABSENT)
         if value is not _ABSENT:

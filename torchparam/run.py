@@ -92,10 +92,17 @@ def main(cfg: DictConfig) -> float | None:
         _stop(4)
         return None
     except Interrupted as stop:
-        print(f"torchparam: {stop}; everything up to step {stop.step} is saved in {stop.out_dir}", file=sys.stderr)
-        print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)
-        print(f"torchparam: to stop here with the final evaluation and summary: {stop.finish_command}",
-              file=sys.stderr)
+        if stop.saved is None:
+            print(f"torchparam: {stop}; the artifacts up to step {stop.step} are in {stop.out_dir}, but no "
+                  f"checkpoint (checkpoint=false): the run cannot be resumed", file=sys.stderr)
+        else:
+            kept = (f"everything up to step {stop.step} is saved" if stop.saved == stop.step
+                    else f"its last checkpoint holds step {stop.saved}")
+            print(f"torchparam: {stop}; {kept} in {stop.out_dir}", file=sys.stderr)
+            print(f"torchparam: to continue: {stop.resume_command}", file=sys.stderr)
+            if stop.saved < stop.steps:
+                print(f"torchparam: to stop here with the final evaluation and summary: {stop.finish_command}",
+                      file=sys.stderr)
         sys.exit(128 + int(stop.signum))
     except Exception as error:  # anything else: error.txt is written; in a multirun the other jobs go on
         if not _multirun() or _full_error():

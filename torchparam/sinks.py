@@ -94,11 +94,13 @@ class Checkpointer(Sink):
         self.out_dir, self.artifacts, self.config_yaml = Path(out_dir), artifacts, config_yaml
         self.tb_written, self.every, self.at_end = tb_written, every, at_end
         self.skip_end = False  # a hard interrupt: the state may be mid-step, keep the last good checkpoint
+        self.saved_at: int | None = None  # the step of the checkpoint on disk (a resume sets its start)
 
     def save(self, exp: Experiment) -> None:
         if self.artifacts.metrics_at != exp.t:
             self.artifacts.save_metrics(exp)
         save_checkpoint(self.out_dir / CHECKPOINT, exp, self.config_yaml, self.tb_written())  # OutputError on OSError
+        self.saved_at = exp.t
 
     def on_steps(self, exp: Experiment, t0: int, n: int) -> None:
         if self.every and exp.t // self.every > t0 // self.every:

@@ -2,12 +2,13 @@
 
 The greedy policy plays ``argmax_k Q(s, k, x_k(s))`` with the actor's parameters x(s). If Q rates other
 parameters higher where the policy goes, the actor, not the critic, holds the score back: a gradient
-rule stops on the nearest peak of Q in x, and ``agent.actor_search=M`` is the remedy
+rule stops on the nearest peak of Q in x, which ``agent.actor_search=M`` is meant to leave
 (docs/DEEP.md). For every run this prints
 
 - the **gap**: over states the greedy policy visits, how much more Q gives the best of ``--draws``
   uniform parameter draws than the actor's own parameters, for the action it takes (scaled reward);
-- the greedy return and success of the actor, and of the same Q choosing among the draws as it acts.
+- the greedy return and success of the actor, and of the same Q choosing as it acts among the actor's
+  parameters and the draws.
 
     python -m torchparam.run experiment=bench_goal runs=3 hydra.run.dir=outputs/goal
     python examples/actor_gap.py outputs/goal --episodes 200 --draws 64
@@ -30,9 +31,10 @@ from torchparam.spaces import ParamAction
 
 
 def load_run(run_dir: Path):
-    """The config and the experiment of ``run_dir``, restored to its checkpoint."""
+    """The config and the experiment of ``run_dir``, restored to its checkpoint, on the CPU."""
     state = load_checkpoint(run_dir / CHECKPOINT)
     cfg = OmegaConf.create(state["config"])
+    cfg.device = "cpu"  # the diagnosis draws and plays on the CPU, wherever the run was trained
     exp = build_experiment(cfg)
     restore(exp, state, run_dir / "metrics.npz")
     if not hasattr(exp.agent, "learner"):

@@ -90,9 +90,9 @@ class PDQNLearner(nn.Module):
         clip_grad: per-run gradient norm bound (0: none).
         actor_rule: ``pdqn`` or ``cacla``.
         actor_search: M > 0 adds to the actor's ascent, per minibatch state and action k,
-            ``max(A, 0) * (c_k - x_k(s)) / B`` with ``c`` the best under Q of M uniform draws in the bounds
-            and ``A = Q(s, k, c_k) - Q(s, k, x_k(s))`` (0: none, MP-DQN). It costs M extra Q forward
-            passes per minibatch state.
+            ``max(A, 0) * (c_k - x_k(s)) / B`` with ``c_k`` the best under ``Q(s, k, .)`` of M uniform draws
+            in k's bounds and ``A = Q(s, k, c_k) - Q(s, k, x_k(s))`` (0: none, MP-DQN). It costs M extra
+            multi-pass Q evaluations per minibatch state (single pass: K M; see :meth:`search_direction`).
         inverting_gradients: scale the actor's ascent directions by the distance to the bound they
             move toward (else they are used as they are).
         obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).

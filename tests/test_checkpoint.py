@@ -35,7 +35,8 @@ def tb_steps(run_dir, tag):
     return [e.step for e in acc.Scalars(tag)]
 
 
-@pytest.mark.parametrize("explorer,keep", [("fixed", "all"), ("meta", "mean")])
+# meta with keep=mean: in-process in test_restore_from_checkpoint_and_metrics_continues_bit_for_bit; here slow
+@pytest.mark.parametrize("explorer,keep", [("fixed", "all"), pytest.param("meta", "mean", marks=pytest.mark.slow)])
 def test_resume_continues_identically(tmp_path, explorer, keep):
     common = [f"explorer={explorer}", "runs=3", "seed=5", "figure=false", "env.switch_period=150",
               f"metrics.keep={keep}"]

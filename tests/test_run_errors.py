@@ -55,7 +55,8 @@ def test_non_finite_values_stop_the_run_naming_tensor_run_and_step_and_keep_arti
     assert (tmp_path / "error.txt").read_text().startswith("NonFiniteError: non-finite value in q")
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 128 + 15), (signal.SIGINT, 128 + 2)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 128 + 15),
+                                       pytest.param(signal.SIGINT, 128 + 2, marks=pytest.mark.slow)])  # same path
 def test_interrupt_saves_everything_and_prints_the_resume_command(tmp_path, sig, code):
     proc = subprocess.Popen([sys.executable, "-m", "torchparam.run", "runs=2", "steps=200000", "checkpoint_every=200",
                              "figure=false", f"hydra.run.dir={tmp_path}"], cwd=ROOT, stdout=subprocess.PIPE,

@@ -25,6 +25,19 @@ def compose_config(*overrides):
         return compose("config", overrides=["runs=2", "steps=20", "figure=false", "progress=false", *overrides])
 
 
+def sigterm_at_step(monkeypatch, env_class, n):
+    """Send this process SIGTERM inside the ``n``-th call of ``env_class.step`` (undone by ``monkeypatch.undo``)."""
+    original, calls = env_class.step, {"n": 0}
+
+    def step(self, action, generator=None):
+        calls["n"] += 1
+        if calls["n"] == n:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, action, generator)
+
+    monkeypatch.setattr(env_class, "step", step)
+
+
 def cli(*args, **kwargs):
     return subprocess.run([sys.executable, "-m", "torchparam.run", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=300, **kwargs)
@@ -118,15 +131,7 @@ def test_resume_of_a_missing_folder_or_a_file_names_it_and_creates_nothing(tmp_p
 def test_a_signal_inside_a_step_takes_effect_at_the_step_boundary(tmp_path, monkeypatch):
     """The handler only sets a flag: the step it lands in completes, so the resume is bitwise."""
     cfg = compose_config("runs=3", "steps=120", "env.switch_period=50")
-    original, calls = EngagementTask.step, {"n": 0}
-
-    def step(self, action, generator=None):
-        calls["n"] += 1
-        if calls["n"] == 50:  # after this step's action and parameter were drawn
-            os.kill(os.getpid(), signal.SIGTERM)
-        return original(self, action, generator)
-
-    monkeypatch.setattr(EngagementTask, "step", step)
+    sigterm_at_step(monkeypatch, EngagementTask, 50)  # after this step's action and parameter were drawn
     with pytest.raises(Interrupted) as info:
         run_experiment(cfg, tmp_path / "a")
     monkeypatch.undo()
@@ -146,15 +151,7 @@ def test_a_resume_at_the_steps_done_finishes_an_interrupted_run_without_training
     from torchparam.envs.platform import BatchedPlatform
 
     args = ["env=platform", "runs=2", "steps=120", "figure=false", "evaluate.final_episodes=3"]
-    original, calls = BatchedPlatform.step, {"n": 0}
-
-    def step(self, action, generator=None):
-        calls["n"] += 1
-        if calls["n"] == 40:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return original(self, action, generator)
-
-    monkeypatch.setattr(BatchedPlatform, "step", step)
+    sigterm_at_step(monkeypatch, BatchedPlatform, 40)
     with pytest.raises(Interrupted) as info:
         run_experiment(compose_config(*args), tmp_path)
     monkeypatch.undo()
@@ -177,15 +174,7 @@ def test_a_resume_at_the_steps_done_finishes_an_interrupted_run_without_training
 
 
 def test_without_a_checkpoint_an_interrupted_run_offers_no_resume(tmp_path, monkeypatch):
-    original, calls = EngagementTask.step, {"n": 0}
-
-    def step(self, action, generator=None):
-        calls["n"] += 1
-        if calls["n"] == 10:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return original(self, action, generator)
-
-    monkeypatch.setattr(EngagementTask, "step", step)
+    sigterm_at_step(monkeypatch, EngagementTask, 10)
     with pytest.raises(Interrupted) as info:
         run_experiment(compose_config("checkpoint=false"), tmp_path)
     assert info.value.step == 10 and info.value.saved is None and info.value.finish_command is None

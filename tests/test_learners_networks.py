@@ -32,6 +32,45 @@ def test_multipass_q_equals_k_separate_evaluations():
     torch.testing.assert_close(q(obs, other)[..., 0], out[..., 0], rtol=1e-5, atol=1e-6)
 
 
+def _plain_mlp(x, layers, act):
+    """A restatement with out-of-place ops: ``layers`` are (weight [in, out], bias [out]) of one run."""
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = act(x)
+    return x
+
+
+@pytest.mark.parametrize("activation, act", [("relu", torch.relu), ("tanh", torch.tanh),
+                                             ("leaky_relu", torch.nn.functional.leaky_relu)])
+def test_multipass_q_and_actor_values_and_gradients_match_a_plain_network(activation, act):
+    """The fused first layer and the in-place activations give the values and gradients of a plain MLP."""
+    gen = torch.Generator().manual_seed(4)
+    q = MultiPassQ(2, 5, [1, 2, 1], hidden=(16, 8), activation=activation, generator=gen)
+    actor = ParamActor(2, 5, 4, hidden=(16, 8), activation=activation, out_std=0.3, generator=gen)
+    obs, params = torch.randn(2, 7, 5, generator=gen), torch.randn(2, 7, 4, generator=gen)
+    mask = q.pass_mask
+    for r in range(2):
+        first = (torch.cat([q.state_in.weight[r], q.param_in.weight[r]]), q.state_in.bias[r])
+        layers = [first, *[(lay.weight[r], lay.bias[r]) for lay in q.hidden], (q.out.weight[r], q.out.bias[r])]
+        want = torch.stack([_plain_mlp(torch.cat([obs[r], params[r] * mask[k]], -1), layers, act)[:, k]
+                            for k in range(3)], -1)
+        torch.testing.assert_close(q(obs, params)[r], want, rtol=1e-5, atol=1e-6)
+        grads = torch.autograd.grad(want.sum(), [first[0], first[1], q.out.weight])
+        got = torch.autograd.grad(q(obs, params)[r].sum(), [q.state_in.weight, q.param_in.weight,
+                                                            q.state_in.bias, q.out.weight])
+        torch.testing.assert_close(torch.cat([got[0][r], got[1][r]]), grads[0], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(got[2][r], grads[1], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(got[3][r], grads[2][r], rtol=1e-5, atol=1e-6)
+        a_layers = [(lay.weight[r], lay.bias[r]) for lay in (*actor.hidden, actor.out)]
+        a_want = _plain_mlp(obs[r], a_layers, act)
+        torch.testing.assert_close(actor(obs)[r], a_want, rtol=1e-5, atol=1e-6)
+        a_grads = torch.autograd.grad(a_want.pow(2).sum(), [w for w, _ in a_layers])
+        a_got = torch.autograd.grad(actor(obs)[r].pow(2).sum(), [lay.weight for lay in (*actor.hidden, actor.out)])
+        for g, w in zip(a_got, a_grads):
+            torch.testing.assert_close(g[r], w, rtol=1e-5, atol=1e-6)
+
+
 def test_multipass_chosen_equals_the_gathered_pass():
     q = _q()
     gen = torch.Generator().manual_seed(2)

@@ -22,6 +22,8 @@ from torchparam.errors import ConfigError
 #: ``zeros``.
 INITS = ("kaiming", "torch", "normal", "zeros")
 ACTIVATIONS = {"relu": torch.relu, "leaky_relu": nn.functional.leaky_relu, "tanh": torch.tanh}
+#: the same, in place: for pre-activations that nothing else reads (autograd keeps what their backward needs)
+ACTIVATIONS_ = {"relu": torch.relu_, "leaky_relu": nn.functional.leaky_relu_, "tanh": torch.tanh_}
 
 
 def _weight(runs: int, fan_in: int, fan_out: int, init: str, std: float, generator: torch.Generator | None,
@@ -79,9 +81,11 @@ class MultiPassQ(nn.Module):
     P-DQN's Q-network (Xiong et al. 2018) takes the state and *all* actions' parameters, so the
     value of action k also depends on the parameters of the others. MP-DQN (``agents/pdqn_multipass.py``)
     runs the network K times: pass k sees the state and x_k only, the other parameters zeroed, and
-    the k-th output of pass k is Q(s, k, x_k). Here the K passes share the state's part of the first
-    layer (``s W_s`` is computed once) and the output layer computes only output k of pass k; the
-    numbers are those of K separate evaluations of the same network.
+    the k-th output of pass k is Q(s, k, x_k). Here the K passes are one batched evaluation and the
+    output of pass k is read at k only; the numbers are those of K separate evaluations of the same
+    network (up to rounding). The first layer is one ``baddbmm`` on ``[s, x]`` and the activations are
+    applied in place: on a CPU these layers are bound by memory traffic, not arithmetic, so the
+    state's part of the first layer is cheaper recomputed in every pass than added to it afterwards.
 
     Args:
         runs: R.
@@ -110,7 +114,7 @@ class MultiPassQ(nn.Module):
         if not hidden:
             raise ConfigError("hidden must have at least one layer for MultiPassQ, got []")
         self.activation = choice("activation", activation, tuple(ACTIVATIONS))
-        self._act = ACTIVATIONS[activation]
+        self._act_ = ACTIVATIONS_[activation]
         self.obs_dim, self.param_sizes, self.num_actions = obs_dim, sizes, len(sizes)
         width = sum(sizes)
         # the first layer on [s, x] as two blocks, so the K passes share s W_s (initialised as one layer)
@@ -125,21 +129,29 @@ class MultiPassQ(nn.Module):
         #: ``[K, sum P]``: 1 where parameter j belongs to action k (the inputs pass k keeps)
         self.register_buffer("pass_mask", (owner.unsqueeze(0) == torch.arange(len(sizes)).unsqueeze(1)).float())
 
+    def _first(self, obs: Tensor, params: Tensor) -> Tensor:
+        """The first layer's pre-activation ``[R, N, H]`` on ``obs [R, N, S]`` and ``params [R, N, sum P]``."""
+        bias = self.state_in.bias
+        assert bias is not None  # the state block carries the layer's bias
+        # the bias as a weight row on an input of ones: one matmul writes the output once
+        weight = torch.cat([self.state_in.weight, self.param_in.weight, bias.unsqueeze(1)], dim=1)  # [R, S+W+1, H]
+        ones = obs.new_ones(()).expand(*obs.shape[:-1], 1)
+        return torch.bmm(torch.cat([obs, params, ones], dim=-1), weight)
+
     def _trunk(self, h: Tensor) -> Tensor:
-        """The hidden layers after the first pre-activation ``h [R, N, H]``."""
-        h = self._act(h)
+        """The hidden layers after the first pre-activation ``h [R, N, H]`` (which is overwritten)."""
+        h = self._act_(h)
         for layer in self.hidden:
-            h = self._act(layer(h))
+            h = self._act_(layer(h))
         return h
 
     def forward(self, obs: Tensor, params: Tensor) -> Tensor:
         """``[R, B, K]`` values; ``obs [R, B, S]``, ``params [R, B, sum P]`` (all actions' parameters)."""
         runs, batch = obs.shape[:2]
         k = self.num_actions
-        base = self.state_in(obs)  # [R, B, H]
+        states = obs.unsqueeze(2).expand(runs, batch, k, obs.shape[-1]).reshape(runs, batch * k, -1)
         passes = (params.unsqueeze(2) * self.pass_mask).reshape(runs, batch * k, -1)  # pass k keeps x_k
-        h = (base.unsqueeze(2) + self.param_in(passes).view(runs, batch, k, -1)).view(runs, batch * k, -1)
-        h = self._trunk(h).view(runs, batch, k, -1)
+        h = self._trunk(self._first(states, passes)).view(runs, batch, k, -1)
         # output k of pass k only: q[r, b, k] = h[r, b, k] . w_out[r, :, k] + bias[r, k]; all K outputs of
         # every pass and then the diagonal, because one batched matmul is cheaper than the einsum's copies
         bias = self.out.bias
@@ -152,13 +164,12 @@ class MultiPassQ(nn.Module):
 
         The values of ``forward(obs, params).gather(-1, action)`` (up to rounding), at 1/K of the cost.
         """
-        x = params * self.pass_mask[action]
-        h = self._trunk(self.state_in(obs) + self.param_in(x))
+        h = self._trunk(self._first(obs, params * self.pass_mask[action]))
         return self.out(h).gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
     def full_pass(self, obs: Tensor, params: Tensor) -> Tensor:
         """One ordinary pass of the same network on ``[s, x]`` (all K outputs, ``[R, B, K]``): P-DQN's Q."""
-        return self.out(self._trunk(self.state_in(obs) + self.param_in(params)))
+        return self.out(self._trunk(self._first(obs, params)))
 
 
 class ParamActor(nn.Module):
@@ -196,7 +207,7 @@ class ParamActor(nn.Module):
         hidden = _check_sizes("hidden", hidden)
         number("out_std", out_std, ge=0)
         self.activation = choice("activation", activation, tuple(ACTIVATIONS))
-        self._act = ACTIVATIONS[activation]
+        self._act_ = ACTIVATIONS_[activation]
         dims = [obs_dim, *hidden]
         self.hidden = nn.ModuleList(BatchedLinear(runs, a, b, init="kaiming", generator=generator)
                                     for a, b in zip(dims[:-1], dims[1:]))
@@ -215,7 +226,7 @@ class ParamActor(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         h = obs
         for layer in self.hidden:
-            h = self._act(layer(h))
+            h = self._act_(layer(h))
         return self.out(h) + torch.baddbmm(self.pass_bias.unsqueeze(1), obs, self.pass_weight)
 
 

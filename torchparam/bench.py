@@ -239,9 +239,10 @@ def measure_reference(steps: int, device: str = "cpu", seed: int = 0) -> dict:
     return {"agent_steps_per_s": steps / wall, "wall_s": wall}
 
 
-#: the deep rows' learners: MP-DQN's settings of each benchmark (conf/experiment/bench_*.yaml)
-DEEP_TASKS: dict[str, dict[str, Any]] = {"goal": dict(obs_dim=17, sizes=[2, 1, 1], hidden=256, replay=20_000),
-                                         "platform": dict(obs_dim=9, sizes=[1, 1, 1], hidden=128, replay=10_000)}
+#: the deep rows' learners: the presets' (conf/experiment/bench_*.yaml): MP-DQN's sizes, Goal's actor search
+DEEP_TASKS: dict[str, dict[str, Any]] = {
+    "goal": dict(obs_dim=17, sizes=[2, 1, 1], hidden=256, replay=20_000, actor_search=16),
+    "platform": dict(obs_dim=9, sizes=[1, 1, 1], hidden=128, replay=10_000, actor_search=0)}
 
 
 def measure_deep(task: str, runs: int, updates: int, device: str = "cpu", seed: int = 0) -> dict:
@@ -263,7 +264,7 @@ def measure_deep(task: str, runs: int, updates: int, device: str = "cpu", seed: 
     gen = torch.Generator().manual_seed(seed)
     learner = PDQNLearner(runs, spec["obs_dim"], space, param_sizes=spec["sizes"], hidden=(spec["hidden"],),
                           actor_hidden=(spec["hidden"],), replay_capacity=spec["replay"], learning_starts=128,
-                          generator=gen).to(device)
+                          actor_search=spec["actor_search"], generator=gen).to(device)
     s, no = spec["obs_dim"], torch.zeros(runs, dtype=torch.bool, device=device)
     for _ in range(500):
         learner.observe(Transition(torch.rand(runs, s, device=device), torch.randint(0, k, (runs,), device=device),

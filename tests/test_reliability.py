@@ -173,6 +173,35 @@ def test_a_resume_at_the_steps_done_finishes_an_interrupted_run_without_training
                        overrides=[f"resume={tmp_path}", "steps=39"])
 
 
+def test_a_second_signal_stops_mid_step_and_keeps_the_last_periodic_checkpoint(tmp_path, monkeypatch):
+    """For a step that hangs: the second signal raises at once, the checkpoint of step 40 stays, and its resume
+    command names step 40, from which the run continues bit for bit."""
+    args = ["runs=2", "steps=120", "env.switch_period=50", "checkpoint_every=40"]
+    original, calls = EngagementTask.step, {"n": 0}
+
+    def step(self, action, generator=None):
+        calls["n"] += 1
+        if calls["n"] == 70:
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGTERM)  # raises KeyboardInterrupt here, inside the step
+        return original(self, action, generator)
+
+    monkeypatch.setattr(EngagementTask, "step", step)
+    with pytest.raises(Interrupted) as info:
+        run_experiment(compose_config(*args), tmp_path / "a")
+    monkeypatch.undo()
+    assert info.value.step == 69 and info.value.saved == 40  # step 70 never completed
+    assert info.value.resume_command == f"python -m torchparam.run resume={tmp_path / 'a'} steps=120"
+    assert info.value.finish_command == f"python -m torchparam.run resume={tmp_path / 'a'} steps=40"
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["status"] == "interrupted"
+    resume = [f"resume={tmp_path / 'a'}", "steps=120"]
+    run_experiment(compose_config(*args, *resume), tmp_path / "a", overrides=resume)
+    run_experiment(compose_config(*args), tmp_path / "b")
+    a, b = np.load(tmp_path / "a" / "metrics.npz"), np.load(tmp_path / "b" / "metrics.npz")
+    for name in b:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
 def test_without_a_checkpoint_an_interrupted_run_offers_no_resume(tmp_path, monkeypatch):
     sigterm_at_step(monkeypatch, EngagementTask, 10)
     with pytest.raises(Interrupted) as info:

@@ -41,34 +41,60 @@ def _plain_mlp(x, layers, act):
     return x
 
 
-@pytest.mark.parametrize("activation, act", [("relu", torch.relu), ("tanh", torch.tanh),
-                                             ("leaky_relu", torch.nn.functional.leaky_relu)])
-def test_multipass_q_and_actor_values_and_gradients_match_a_plain_network(activation, act):
-    """The fused first layer and the in-place activations give the values and gradients of a plain MLP."""
-    gen = torch.Generator().manual_seed(4)
-    q = MultiPassQ(2, 5, [1, 2, 1], hidden=(16, 8), activation=activation, generator=gen)
-    actor = ParamActor(2, 5, 4, hidden=(16, 8), activation=activation, out_std=0.3, generator=gen)
-    obs, params = torch.randn(2, 7, 5, generator=gen), torch.randn(2, 7, 4, generator=gen)
-    mask = q.pass_mask
-    for r in range(2):
+def _plain_q(q, obs, params, act, how, action=None):
+    """MultiPassQ restated run by run on ``[s, x]`` with the module's own (leaf) parameters."""
+    out = []
+    for r in range(obs.shape[0]):
         first = (torch.cat([q.state_in.weight[r], q.param_in.weight[r]]), q.state_in.bias[r])
         layers = [first, *[(lay.weight[r], lay.bias[r]) for lay in q.hidden], (q.out.weight[r], q.out.bias[r])]
-        want = torch.stack([_plain_mlp(torch.cat([obs[r], params[r] * mask[k]], -1), layers, act)[:, k]
-                            for k in range(3)], -1)
-        torch.testing.assert_close(q(obs, params)[r], want, rtol=1e-5, atol=1e-6)
-        grads = torch.autograd.grad(want.sum(), [first[0], first[1], q.out.weight])
-        got = torch.autograd.grad(q(obs, params)[r].sum(), [q.state_in.weight, q.param_in.weight,
-                                                            q.state_in.bias, q.out.weight])
-        torch.testing.assert_close(torch.cat([got[0][r], got[1][r]]), grads[0], rtol=1e-5, atol=1e-6)
-        torch.testing.assert_close(got[2][r], grads[1], rtol=1e-5, atol=1e-6)
-        torch.testing.assert_close(got[3][r], grads[2][r], rtol=1e-5, atol=1e-6)
-        a_layers = [(lay.weight[r], lay.bias[r]) for lay in (*actor.hidden, actor.out)]
-        a_want = _plain_mlp(obs[r], a_layers, act)
-        torch.testing.assert_close(actor(obs)[r], a_want, rtol=1e-5, atol=1e-6)
-        a_grads = torch.autograd.grad(a_want.pow(2).sum(), [w for w, _ in a_layers])
-        a_got = torch.autograd.grad(actor(obs)[r].pow(2).sum(), [lay.weight for lay in (*actor.hidden, actor.out)])
-        for g, w in zip(a_got, a_grads):
-            torch.testing.assert_close(g[r], w, rtol=1e-5, atol=1e-6)
+        if how == "full_pass":
+            out.append(_plain_mlp(torch.cat([obs[r], params[r]], -1), layers, act))
+        elif how == "forward":  # pass k: x_k only, output k
+            out.append(torch.stack([_plain_mlp(torch.cat([obs[r], params[r] * q.pass_mask[k]], -1), layers, act)[:, k]
+                                    for k in range(q.num_actions)], -1))
+        else:  # chosen: only the pass of each sample's action
+            x = params[r] * q.pass_mask[action[r]]
+            out.append(_plain_mlp(torch.cat([obs[r], x], -1), layers, act).gather(-1, action[r, :, None])[:, 0])
+    return torch.stack(out)
+
+
+def _randomize(module, gen):
+    with torch.no_grad():  # every weight and bias nonzero, so a wrong or missing term shows
+        for p in module.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen) * 0.5)
+
+
+@pytest.mark.parametrize("hidden", [(16,), (16, 8)])
+@pytest.mark.parametrize("activation, act", [("relu", torch.relu), ("tanh", torch.tanh),
+                                             ("leaky_relu", torch.nn.functional.leaky_relu)])
+def test_multipass_q_and_actor_values_and_gradients_match_a_plain_network(activation, act, hidden):
+    """The fused first layer and the in-place activations give the values and the gradients (every parameter,
+    and the inputs: P-DQN's actor ascends dQ/dx) of a plain out-of-place MLP, for all three evaluations."""
+    gen = torch.Generator().manual_seed(4)
+    q = MultiPassQ(2, 5, [1, 2, 1], hidden=hidden, activation=activation, generator=gen)
+    actor = ParamActor(2, 5, 4, hidden=hidden, activation=activation, out_std=0.3, generator=gen)
+    _randomize(q, gen)
+    _randomize(actor, gen)
+    obs = torch.randn(2, 7, 5, generator=gen).requires_grad_(True)
+    params = torch.randn(2, 7, 4, generator=gen).requires_grad_(True)
+    action = torch.randint(0, 3, (2, 7), generator=gen)
+    wrt = [*q.parameters(), obs, params]
+    for how, got in [("forward", lambda: q(obs, params)), ("full_pass", lambda: q.full_pass(obs, params)),
+                     ("chosen", lambda: q.chosen(obs, params, action))]:
+        want = _plain_q(q, obs, params, act, how, action)
+        value = got()
+        torch.testing.assert_close(value, want, rtol=1e-5, atol=1e-5, msg=how)
+        weight = torch.randn(want.shape, generator=gen)
+        for g, w in zip(torch.autograd.grad((value * weight).sum(), wrt),
+                        torch.autograd.grad((want * weight).sum(), wrt)):
+            torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5, msg=how)
+    a_wrt = [*actor.parameters(), obs]
+    a_want = torch.stack([_plain_mlp(obs[r], [(lay.weight[r], lay.bias[r]) for lay in (*actor.hidden, actor.out)],
+                                     act) for r in range(2)])
+    a_value = actor(obs)
+    torch.testing.assert_close(a_value, a_want, rtol=1e-5, atol=1e-5)
+    for g, w in zip(torch.autograd.grad(a_value.pow(2).sum(), a_wrt), torch.autograd.grad(a_want.pow(2).sum(), a_wrt)):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
 
 
 def test_multipass_chosen_equals_the_gathered_pass():

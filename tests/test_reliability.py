@@ -181,14 +181,17 @@ def test_a_second_signal_stops_mid_step_and_keeps_the_last_periodic_checkpoint(t
 
     def step(self, action, generator=None):
         calls["n"] += 1
-        if calls["n"] == 70:
-            os.kill(os.getpid(), signal.SIGTERM)
-            os.kill(os.getpid(), signal.SIGTERM)  # raises KeyboardInterrupt here, inside the step
+        if calls["n"] == 70:  # raise_signal runs the handler before it returns, in this thread
+            signal.raise_signal(signal.SIGTERM)
+            signal.raise_signal(signal.SIGTERM)  # raises KeyboardInterrupt here, inside the step
         return original(self, action, generator)
 
     monkeypatch.setattr(EngagementTask, "step", step)
     with pytest.raises(Interrupted) as info:
-        run_experiment(compose_config(*args), tmp_path / "a")
+        try:
+            run_experiment(compose_config(*args), tmp_path / "a")
+        except KeyboardInterrupt:  # not caught by the run: fail this test, not the session
+            pytest.fail("the second signal escaped run_experiment")
     monkeypatch.undo()
     assert info.value.step == 69 and info.value.saved == 40  # step 70 never completed
     assert info.value.resume_command == f"python -m torchparam.run resume={tmp_path / 'a'} steps=120"

@@ -83,7 +83,7 @@ class MultiPassQ(nn.Module):
     runs the network K times: pass k sees the state and x_k only, the other parameters zeroed, and
     the k-th output of pass k is Q(s, k, x_k). Here the K passes are one batched evaluation and the
     output of pass k is read at k only; the numbers are those of K separate evaluations of the same
-    network (up to rounding). The first layer is one ``baddbmm`` on ``[s, x]`` and the activations are
+    network (up to rounding). The first layer is one ``bmm`` on ``[s, x, 1]`` and the activations are
     applied in place: on a CPU these layers are bound by memory traffic, not arithmetic, so the
     state's part of the first layer is cheaper recomputed in every pass than added to it afterwards.
 
@@ -117,7 +117,8 @@ class MultiPassQ(nn.Module):
         self._act_ = ACTIVATIONS_[activation]
         self.obs_dim, self.param_sizes, self.num_actions = obs_dim, sizes, len(sizes)
         width = sum(sizes)
-        # the first layer on [s, x] as two blocks, so the K passes share s W_s (initialised as one layer)
+        # the first layer on [s, x] as two blocks (initialised as one layer; _first joins them): the state's
+        # and the parameters' weights keep their names in checkpoints
         self.state_in = BatchedLinear(runs, obs_dim, hidden[0], init="kaiming", fan_in=obs_dim + width,
                                       generator=generator)
         self.param_in = BatchedLinear(runs, width, hidden[0], init="kaiming", fan_in=obs_dim + width, bias=False,

@@ -1,7 +1,6 @@
 """Hostile and careless input: swept values, changed resumes, signals inside a step, NaN clamps, a full disk."""
 
 import json
-import os
 import resource
 import signal
 import subprocess
@@ -25,14 +24,18 @@ def compose_config(*overrides):
         return compose("config", overrides=["runs=2", "steps=20", "figure=false", "progress=false", *overrides])
 
 
-def sigterm_at_step(monkeypatch, env_class, n):
-    """Send this process SIGTERM inside the ``n``-th call of ``env_class.step`` (undone by ``monkeypatch.undo``)."""
+def sigterm_at_step(monkeypatch, env_class, n, times=1):
+    """Send SIGTERM ``times`` times inside the ``n``-th call of ``env_class.step`` (undone by ``monkeypatch.undo``).
+
+    ``signal.raise_signal`` runs the handler in this thread before it returns, so a second signal raises there.
+    """
     original, calls = env_class.step, {"n": 0}
 
     def step(self, action, generator=None):
         calls["n"] += 1
         if calls["n"] == n:
-            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(times):
+                signal.raise_signal(signal.SIGTERM)
         return original(self, action, generator)
 
     monkeypatch.setattr(env_class, "step", step)
@@ -177,16 +180,7 @@ def test_a_second_signal_stops_mid_step_and_keeps_the_last_periodic_checkpoint(t
     """For a step that hangs: the second signal raises at once, the checkpoint of step 40 stays, and its resume
     command names step 40, from which the run continues bit for bit."""
     args = ["runs=2", "steps=120", "env.switch_period=50", "checkpoint_every=40"]
-    original, calls = EngagementTask.step, {"n": 0}
-
-    def step(self, action, generator=None):
-        calls["n"] += 1
-        if calls["n"] == 70:  # raise_signal runs the handler before it returns, in this thread
-            signal.raise_signal(signal.SIGTERM)
-            signal.raise_signal(signal.SIGTERM)  # raises KeyboardInterrupt here, inside the step
-        return original(self, action, generator)
-
-    monkeypatch.setattr(EngagementTask, "step", step)
+    sigterm_at_step(monkeypatch, EngagementTask, 70, times=2)  # the second raises KeyboardInterrupt inside the step
     with pytest.raises(Interrupted) as info:
         try:
             run_experiment(compose_config(*args), tmp_path / "a")

@@ -21,9 +21,9 @@ from torchparam.errors import ConfigError
 #: ``torch`` U(+-1 / sqrt(fan_in)) (``nn.Linear``'s default, MP-DQN's Q output layer); ``normal`` N(0, std^2);
 #: ``zeros``.
 INITS = ("kaiming", "torch", "normal", "zeros")
-ACTIVATIONS = {"relu": torch.relu, "leaky_relu": nn.functional.leaky_relu, "tanh": torch.tanh}
-#: the same, in place: for pre-activations that nothing else reads (autograd keeps what their backward needs)
-ACTIVATIONS_ = {"relu": torch.relu_, "leaky_relu": nn.functional.leaky_relu_, "tanh": torch.tanh_}
+#: Activations, applied in place: to pre-activations that nothing else reads (autograd keeps what their backward
+#: needs).
+ACTIVATIONS = {"relu": torch.relu_, "leaky_relu": nn.functional.leaky_relu_, "tanh": torch.tanh_}
 
 
 def _weight(runs: int, fan_in: int, fan_out: int, init: str, std: float, generator: torch.Generator | None,
@@ -114,7 +114,7 @@ class MultiPassQ(nn.Module):
         if not hidden:
             raise ConfigError("hidden must have at least one layer for MultiPassQ, got []")
         self.activation = choice("activation", activation, tuple(ACTIVATIONS))
-        self._act_ = ACTIVATIONS_[activation]
+        self._act_ = ACTIVATIONS[activation]
         self.obs_dim, self.param_sizes, self.num_actions = obs_dim, sizes, len(sizes)
         width = sum(sizes)
         # the first layer on [s, x] as two blocks (initialised as one layer; _first joins them): the state's
@@ -208,7 +208,7 @@ class ParamActor(nn.Module):
         hidden = _check_sizes("hidden", hidden)
         number("out_std", out_std, ge=0)
         self.activation = choice("activation", activation, tuple(ACTIVATIONS))
-        self._act_ = ACTIVATIONS_[activation]
+        self._act_ = ACTIVATIONS[activation]
         dims = [obs_dim, *hidden]
         self.hidden = nn.ModuleList(BatchedLinear(runs, a, b, init="kaiming", generator=generator)
                                     for a, b in zip(dims[:-1], dims[1:]))

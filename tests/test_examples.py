@@ -104,3 +104,31 @@ def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
             rf"run {r}: gap (\S+) \(scaled reward; over \d+ states\), greedy return (\S+) with the actor, (\S+) "
             r"with the draws; success (\S+) and (\S+)$", line).groups())
         assert gap >= 0 and 0 <= s_actor <= 1 and 0 <= s_draws <= 1 and actor <= 50 and draws <= 50
+
+
+def test_actor_gap_draws_and_search_policy_agree_with_the_q_head():
+    """The diagnosis's numbers are the Q-head's: column 0 is the actor's own parameters, the draws lie in
+    the bounds, and the search policy plays the action and draw of the largest Q."""
+    from torchparam.learners import PDQNLearner
+
+    gap = load("actor_gap")
+    space = ParamActionSpace(torch.tensor([[0.0, -1.0], [-2.0, -1.0], [-1.0, -1.0]]),
+                             torch.tensor([[1.0, 1.0], [2.0, 1.0], [1.0, 1.0]]))
+    learner = PDQNLearner(3, 4, space, param_sizes=[2, 1, 1], hidden=(8,), actor_hidden=(8,),
+                          generator=torch.Generator().manual_seed(0))
+    for p in learner.actor.parameters():  # an actor far from the middle of the ranges
+        p.data.normal_(0, 1, generator=torch.Generator().manual_seed(1))
+    obs = torch.randn(3, 4, generator=torch.Generator().manual_seed(2))
+    q, candidates = gap.draws_q(learner, obs, 5, torch.Generator().manual_seed(3))
+    assert q.shape == (3, 6, 3) and candidates.shape == (3, 6, 4)
+    own = learner.actor(obs.unsqueeze(1)).squeeze(1).clamp(learner.param_low, learner.param_high)
+    torch.testing.assert_close(candidates[:, 0], own)
+    assert bool(((candidates >= learner.param_low) & (candidates <= learner.param_high)).all())
+    for j in range(6):  # every column is Q of that candidate, evaluated on its own
+        expected = learner.q_values(learner.q, obs.unsqueeze(1), candidates[:, j].unsqueeze(1)).squeeze(1)
+        torch.testing.assert_close(q[:, j], expected)
+    act = gap.search_policy(learner, 5, torch.Generator().manual_seed(3))(obs)
+    best_q, best = q.max(dim=1)  # [R, K]
+    assert act.action.tolist() == best_q.argmax(dim=1).tolist()
+    rows = torch.arange(3)
+    torch.testing.assert_close(act.param, learner.env_params(act.action, candidates[rows, best[rows, act.action]]))

@@ -2,10 +2,11 @@
 # The library's best agent on Robot Soccer Goal: multi-pass P-DQN with MP-DQN's Goal settings
 # (cycraig/MP-DQN run_goal_pdqn.py: gamma 0.95, replay 20,000, learning from 128 transitions, Q lr 1e-3,
 # clip 1, 256 hidden units, rewards / 50, the 17 scaled features), learned from scratch, with an actor
-# learning rate 10x MP-DQN's and the actor's search among 16 draws; at the end every run plays 1000 greedy
-# episodes (final_greedy_success: the fraction that score). docs/BENCHMARKS.md. MP-DQN's published
-# protocol (hand-crafted starting actor, its own exploration, its actor learning rate, no search):
-#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0
+# learning rate 10x MP-DQN's, the actor's search among 16 draws and prioritized replay; at the end every run
+# plays 1000 greedy episodes (final_greedy_success: the fraction that score). docs/BENCHMARKS.md. MP-DQN's
+# published protocol (hand-crafted starting actor, its own exploration, its actor learning rate, no search,
+# uniform replay):
+#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0 agent.prioritized=false
 #   python -m torchparam.run experiment=bench_goal runs=3 seed=0
 defaults:
   - override /env: gym
@@ -28,6 +29,8 @@ agent:
                      # (seed 0, 3 runs, ~200,000 steps: success 0.275 with 1e-4 against 0.114 with 1e-5)
   actor_search: 16   # the gradient alone stops on the shot nearest the keeper (docs/BENCHMARKS.md); seed 0,
                      # 3 runs, 100,000 steps: success 0.566 with it, against 0.275 at 205,800 steps without
+  prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
+                     # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)
   tau_q: 0.1
   tau_actor: 0.001
   clip_grad: 1.0

@@ -132,3 +132,15 @@ def test_actor_gap_draws_and_search_policy_agree_with_the_q_head():
     assert act.action.tolist() == best_q.argmax(dim=1).tolist()
     rows = torch.arange(3)
     torch.testing.assert_close(act.param, learner.env_params(act.action, candidates[rows, best[rows, act.action]]))
+
+
+def test_training_successes_counts_the_rewards_that_reach_the_threshold_per_window(tmp_path):
+    import numpy as np
+
+    count = load("training_successes").successes_per_window
+    reward = np.array([[50.0, 0, -3, 50, 50, 49.9, 0], [0, 0, 0, 0, 0, 0, 50]])
+    assert count(reward, 3, 50).tolist() == [[1, 2, 0], [0, 0, 1]]  # windows [0, 3), [3, 6), [6, 7)
+    assert count(reward, 10, 49.9).tolist() == [[4], [1]]
+    np.savez(tmp_path / "metrics.npz", reward=reward)
+    out = run("examples/training_successes.py", str(tmp_path), "--window", "3")
+    assert out.splitlines()[1:] == ["        0: 1, 0", "        3: 2, 0", "        6: 0, 1"]

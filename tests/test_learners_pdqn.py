@@ -174,6 +174,34 @@ def test_search_moves_each_action_toward_its_best_draw_where_it_beats_the_actor(
     assert got.abs().sum() > 0
 
 
+def test_search_with_sigma_draws_around_the_actor_within_the_bounds():
+    """``search_sigma``: candidates ``clip(x + sigma N(0, 1))``, each action toward its best, restated."""
+    space = ParamActionSpace(torch.tensor([[-1.0, -1.0], [0.0, 0.0]]), torch.tensor([[1.0, 1.0], [2.0, 2.0]]),
+                             sizes=[2, 1])
+    learner = PDQNLearner(2, 3, space, param_sizes=[2, 1], actor_search=5, search_sigma=0.7)
+    goal = torch.tensor([0.5, -0.5, 1.5])
+
+    def value(params):  # [..., W] -> [..., K]
+        d = (params - goal) ** 2
+        return -torch.stack([d[..., 0] + d[..., 1], d[..., 2]], dim=-1)
+
+    learner.candidate_values = lambda net, obs, params: value(params)
+    x = torch.tensor([[[0.9, -0.9, 1.9], [-1.0, 1.0, 0.0]], [[0.5, -0.5, 1.5], [0.2, 0.0, 0.1]]])  # [R, B, W]
+    got = learner.search_direction(torch.zeros(2, 2, 3), x, torch.Generator().manual_seed(4))
+    noise = torch.randn(2, 2, 5, 3, generator=torch.Generator().manual_seed(4))
+    low, high = torch.tensor([-1.0, -1.0, 0.0]), torch.tensor([1.0, 1.0, 2.0])
+    cand = torch.minimum(torch.maximum(x.unsqueeze(2) + 0.7 * noise, low), high)
+    assert (cand == high).any() and (cand == low).any()  # the clip is exercised
+    for r in range(2):
+        for b in range(2):
+            for k, slots in enumerate(([0, 1], [2])):
+                tried = [float(value(cand[r, b, j])[k]) for j in range(5)]
+                best = max(range(5), key=tried.__getitem__)
+                want = max(tried[best] - float(value(x[r, b])[k]), 0.0) * (cand[r, b, best, slots] - x[r, b, slots])
+                torch.testing.assert_close(got[r, b, slots], want)
+    assert got[1, 0].abs().max() == 0 and got.abs().sum() > 0
+
+
 @pytest.mark.parametrize("search, near", [(0, -0.6), (16, 0.6)])
 def test_search_leaves_a_local_peak_where_the_gradient_stays(search, near):
     """Started on the lower peak, the gradient rule stays there; the draws find the higher one."""
@@ -203,7 +231,8 @@ def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 
 
 @pytest.mark.parametrize("opts", [{}, {"n_step": 3, "beta": 0.5, "actor_rule": "cacla", "optimizer": "sgd"},
                                   {"target_update": "hard", "target_period": 20, "multipass": False, "loss": "huber"},
-                                  {"actor_search": 4}, {"actor_search": 3, "multipass": False}])
+                                  {"actor_search": 4}, {"actor_search": 3, "multipass": False},
+                                  {"twin_q": True, "actor_search": 3, "search_sigma": 0.3}])
 def test_runs_are_independent_bitwise(opts):
     """Changing run 1's data leaves run 0's weights, optimiser moments and targets bit for bit the same."""
     a = _learner(2, gamma=0.9, learning_starts=32, **opts)
@@ -267,6 +296,10 @@ def test_config_errors_name_the_key():
         PDQNLearner(1, 2, space, beta=2)
     with pytest.raises(ConfigError, match="actor_search must be .*, got -1"):
         PDQNLearner(1, 2, space, actor_search=-1)
+    with pytest.raises(ConfigError, match="search_sigma must be .*, got 0"):
+        PDQNLearner(1, 2, space, actor_search=4, search_sigma=0)
+    with pytest.raises(ConfigError, match="twin_q must be true or false, got 'yes'"):
+        PDQNLearner(1, 2, space, twin_q="yes")
 
 
 def test_resume_from_state_dict_continues_identically():
@@ -282,6 +315,58 @@ def test_resume_from_state_dict_continues_identically():
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
         if isinstance(pa, torch.Tensor):
             assert torch.equal(pa, pb), name
+
+
+def test_twin_q_bootstraps_from_the_smaller_target_value_of_each_action():
+    """``max_k min(Q1'(s', k, x'), Q2'(s', k, x'))``, restated from the two target heads."""
+    learner = _learner(2, twin_q=True)
+    assert learner.q2 is not None and learner.q2_target is not None
+    obs = torch.randn(2, 16, 2, generator=torch.Generator().manual_seed(1))
+    x = learner.actor_target(obs)
+    q1, q2 = learner.q_values(learner.q_target, obs, x), learner.q_values(learner.q2_target, obs, x)
+    want = torch.minimum(q1, q2).amax(-1)
+    torch.testing.assert_close(learner.next_values(obs), want)
+    assert bool((want < q1.amax(-1)).any())  # the second head does lower some targets
+    single = _learner(2)
+    torch.testing.assert_close(single.next_values(obs), q1.amax(-1))  # the same first heads without it
+
+
+def test_twin_q_search_follows_a_draw_only_where_both_heads_rate_it_higher():
+    """The search ranks draws by the smaller head: a draw that only one head likes is not followed."""
+    space = ParamActionSpace(torch.tensor([[-1.0], [-1.0]]), torch.tensor([[1.0], [1.0]]), sizes=[1, 1])
+    learner = PDQNLearner(1, 3, space, param_sizes=[1, 1], actor_search=32, twin_q=True)
+    fooled = lambda p: -0.1 * (p - 0.8) ** 2  # noqa: E731  head 1 likes 0.8 for both actions, little else
+    honest = lambda p: -(p + 0.5) ** 2 - 10 * (p > 0).float()  # noqa: E731  head 2 does not
+    learner.candidate_values = lambda net, obs, params: (fooled if net is learner.q else honest)(params)
+    x = torch.zeros(1, 4, 2)
+    got = learner.search_direction(torch.zeros(1, 4, 3), x, torch.Generator().manual_seed(0))
+    assert bool((got < 0).all())  # every slot moves toward negative parameters, not toward 0.8
+    learner.q2 = None  # the first head alone follows the fooled peak
+    got = learner.search_direction(torch.zeros(1, 4, 3), x, torch.Generator().manual_seed(0))
+    assert bool((got > 0).all())
+
+
+def test_twin_q_resumes_from_state_dict_identically():
+    """The second head, its target and its optimiser travel in ``state_dict``."""
+    a = _learner(2, gamma=0.9, twin_q=True)
+    env = PeakTask(2)
+    _train(a, env, 120, seed=3)
+    b = _learner(2, gamma=0.9, twin_q=True)
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    assert b.q2_optimizer is not None and b.q2_optimizer.state_dict()["state"]
+    _train(a, env, 40, seed=4)
+    _train(b, env, 40, seed=4)
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
+        if isinstance(pa, torch.Tensor):
+            assert torch.equal(pa, pb), name
+    assert any(name.startswith("q2.") for name in a.state_dict())
+
+
+def test_twin_q_learns_the_task():
+    learner = _learner(2, twin_q=True)
+    _train(learner, PeakTask(2), 400)
+    returns = evaluate_greedy(learner, PeakTask(2), 5)
+    assert bool((returns > 0.97).all())
 
 
 def test_shared_mode_is_one_learner_fed_by_every_copy():

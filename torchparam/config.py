@@ -158,6 +158,8 @@ class PDQNAgentConfig:
     clip_grad: float = 10.0  # per-run gradient norm bound (0: none)
     actor_rule: str = "pdqn"  # pdqn: ascend sum_k Q(s, k, x(s)); cacla: toward better executed parameters
     actor_search: int = 0  # M > 0: also toward the best of M uniform draws under Q (Goal's two-peaked shots)
+    search_sigma: float | None = None  # null: the draws are uniform in the bounds; a number: x(s) + sigma N(0, 1)
+    twin_q: bool = False  # a second Q-head; targets and the search take the smaller value (TD3's clipped double Q)
     inverting_gradients: bool = True
     shared: bool = False  # one learner fed by the R environment copies (else R independent learners)
     prioritized: bool = False  # proportional prioritized replay (Schaul et al. 2016) instead of uniform

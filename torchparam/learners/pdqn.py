@@ -93,6 +93,14 @@ class PDQNLearner(nn.Module):
             ``max(A, 0) * (c_k - x_k(s)) / B`` with ``c_k`` the best under ``Q(s, k, .)`` of M uniform draws
             in k's bounds and ``A = Q(s, k, c_k) - Q(s, k, x_k(s))`` (0: none, MP-DQN). It costs M extra
             multi-pass Q evaluations per minibatch state (single pass: K M; see :meth:`search_direction`).
+        search_sigma: None draws uniformly in the bounds; a number draws around the actor's own parameters,
+            ``x + sigma N(0, 1)`` clipped into them (in the networks' units: [-1, 1] with ``rescale``), so that
+            the search climbs Q where the replay has data instead of chasing its errors far from it.
+        twin_q: a second Q-head and target, trained on the same minibatches; targets bootstrap from the
+            smaller of the two target values of each action and the search ranks its draws by the smaller
+            of the two heads (TD3's clipped double Q, Fujimoto et al. 2018): an actor that maximises one
+            head also maximises its errors, and a head that bootstraps from them overestimates. Acting,
+            the actor's gradient and the greedy policy use the first head.
         inverting_gradients: scale the actor's ascent directions by the distance to the bound they
             move toward (else they are used as they are).
         obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).
@@ -130,6 +138,7 @@ class PDQNLearner(nn.Module):
                  loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
+                 search_sigma: float | None = None, twin_q: bool = False,
                  inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
@@ -166,7 +175,11 @@ class PDQNLearner(nn.Module):
         self.clip_grad = number("clip_grad", clip_grad, ge=0)
         self.actor_rule = choice("actor_rule", actor_rule, ACTOR_RULES)
         self.actor_search = integer("actor_search", actor_search, ge=0)
+        self.search_sigma = None if search_sigma is None else number("search_sigma", search_sigma, gt=0)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
+        if not isinstance(twin_q, bool):
+            raise ConfigError(f"twin_q must be true or false, got {twin_q!r}")
+        self.twin_q = twin_q
 
         # the all-actions parameter vector: action k owns slots offset_k .. offset_k + size_k
         width = sum(sizes)
@@ -202,14 +215,21 @@ class PDQNLearner(nn.Module):
         self.q = MultiPassQ(nets, obs_dim, sizes, hidden=hidden, activation=activation, generator=generator)
         self.actor = ParamActor(nets, obs_dim, width, hidden=actor_hidden, activation=activation, generator=generator)
         self.q_target, self.actor_target = copy.deepcopy(self.q), copy.deepcopy(self.actor)
-        for p_ in (*self.q_target.parameters(), *self.actor_target.parameters()):
-            p_.requires_grad_(False)
+        self.q2: MultiPassQ | None = None
+        self.q2_target: MultiPassQ | None = None
+        if twin_q:  # drawn after the first heads, so that twin_q=false keeps every earlier run's weights
+            self.q2 = MultiPassQ(nets, obs_dim, sizes, hidden=hidden, activation=activation, generator=generator)
+            self.q2_target = copy.deepcopy(self.q2)
+        for target_net in (self.q_target, self.actor_target, self.q2_target):
+            for p_ in () if target_net is None else target_net.parameters():
+                p_.requires_grad_(False)
         opt = choice("optimizer", optimizer, OPTIMIZERS)
         lr_q, lr_actor = number("lr_q", lr_q, gt=0), number("lr_actor", lr_actor, gt=0)
         make = ((lambda ps, lr: torch.optim.Adam(ps, lr=lr, foreach=True)) if opt == "adam"
                 else (lambda ps, lr: torch.optim.SGD(ps, lr=lr, foreach=True)))
         self.q_optimizer = make(list(self.q.parameters()), lr_q)
         self.actor_optimizer = make(list(self.actor.parameters()), lr_actor)
+        self.q2_optimizer = None if self.q2 is None else make(list(self.q2.parameters()), lr_q)
         if not isinstance(prioritized, bool):
             raise ConfigError(f"prioritized must be true or false, got {prioritized!r}")
         memory: dict[str, Any] = dict(obs_dim=obs_dim, param_width=width, gamma=self.gamma, n_step=n_step)
@@ -324,29 +344,14 @@ class PDQNLearner(nn.Module):
             b = self.replay.sample(self.batch_size, generator)
         # ---- the Q-head: regress Q(s, k, x_k) on the (mixed) target
         with torch.no_grad():
-            next_q = self.q_values(self.q_target, b.next_obs, self.actor_target(b.next_obs)).amax(-1)
-            target = bootstrapped_target(b.reward, b.discount, next_q)
+            target = bootstrapped_target(b.reward, b.discount, self.next_values(b.next_obs))
             if self.beta > 0:
                 target = mixed_target(b.mc_return, target, self.beta, b.mc_valid)
-        q_params = list(self.q.parameters())
-        with torch.enable_grad():
-            if self.multipass:  # only pass a of the executed action a
-                q_sa = self.q.chosen(b.obs, b.params, b.action)
-            else:
-                q_sa = self.q.full_pass(b.obs, b.params).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
-            if self.loss == "mse":
-                losses = (q_sa - target).pow(2)
-            else:
-                losses = nn.functional.huber_loss(q_sa, target, reduction="none")
-            per_run = (losses if b.weight is None else losses * b.weight).mean(1)
-            grads = torch.autograd.grad(per_run.sum(), q_params)
+        per_run, q_sa, q_norm = self._fit_q(self.q, self.q_optimizer, b, target)
+        if self.q2 is not None and self.q2_optimizer is not None:
+            self._fit_q(self.q2, self.q2_optimizer, b, target)
         if isinstance(self.replay, PrioritizedRunReplay):  # streams' own [R, b] layout in shared mode too
-            self.replay.update_priorities(b.slot.reshape(self.runs, -1),
-                                          (q_sa.detach() - target).reshape(self.runs, -1))
-        q_norm = clip_per_run_(grads, self.clip_grad)
-        for p, g in zip(q_params, grads):
-            p.grad = g
-        self.q_optimizer.step()
+            self.replay.update_priorities(b.slot.reshape(self.runs, -1), (q_sa - target).reshape(self.runs, -1))
         # ---- the actor
         a_params = list(self.actor.parameters())
         with torch.enable_grad():
@@ -371,20 +376,53 @@ class PDQNLearner(nn.Module):
         self.actor_optimizer.step()
         # ---- target networks
         self.updates += 1
-        if self.target_update == "polyak":
-            polyak_update(self.q_target, self.q, self.tau_q)
-            polyak_update(self.actor_target, self.actor, self.tau_actor)
-        elif self.updates % self.target_period == 0:
-            polyak_update(self.q_target, self.q, 1.0)
-            polyak_update(self.actor_target, self.actor, 1.0)
+        pairs = [(self.q_target, self.q, self.tau_q), (self.actor_target, self.actor, self.tau_actor)]
+        if self.q2_target is not None and self.q2 is not None:
+            pairs.append((self.q2_target, self.q2, self.tau_q))
+        for target_net, net, tau in pairs:
+            if self.target_update == "polyak":
+                polyak_update(target_net, net, tau)
+            elif self.updates % self.target_period == 0:
+                polyak_update(target_net, net, 1.0)
         stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
         self.stats = {key: value.expand(self.runs) for key, value in stats.items()}  # [R] in shared mode too
+
+    @torch.no_grad()
+    def next_values(self, next_obs: Tensor) -> Tensor:
+        """``[nets, B]`` ``max_k Q'(s', k, x'(s'))`` of the target networks; ``max_k min(Q1', Q2')`` with ``twin_q``."""
+        next_x = self.actor_target(next_obs)
+        q = self.q_values(self.q_target, next_obs, next_x)
+        if self.q2_target is not None:
+            q = torch.minimum(q, self.q_values(self.q2_target, next_obs, next_x))
+        return q.amax(-1)
+
+    def _fit_q(self, net: MultiPassQ, optimizer: torch.optim.Optimizer, b: Batch, target: Tensor
+               ) -> tuple[Tensor, Tensor, Tensor]:
+        """One step of ``net`` toward ``target``; the per-run loss, ``Q(s, a, x)`` before it and the grad norm."""
+        q_params = list(net.parameters())
+        with torch.enable_grad():
+            if self.multipass:  # only pass a of the executed action a
+                q_sa = net.chosen(b.obs, b.params, b.action)
+            else:
+                q_sa = net.full_pass(b.obs, b.params).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
+            if self.loss == "mse":
+                losses = (q_sa - target).pow(2)
+            else:
+                losses = nn.functional.huber_loss(q_sa, target, reduction="none")
+            per_run = (losses if b.weight is None else losses * b.weight).mean(1)
+            grads = torch.autograd.grad(per_run.sum(), q_params)
+        norm = clip_per_run_(grads, self.clip_grad)
+        for p, g in zip(q_params, grads):
+            p.grad = g
+        optimizer.step()
+        return per_run.detach(), q_sa.detach(), norm
 
     @torch.no_grad()
     def search_direction(self, obs: Tensor, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """``[nets, B, W]``: for every state and action k, ``max(A, 0) * (c_k - x_k)`` on k's slots.
 
-        ``c_k`` is the best under ``Q(s, k, .)`` of ``actor_search`` uniform draws in k's bounds, and
+        ``c_k`` is the best under ``Q(s, k, .)`` of ``actor_search`` draws in k's bounds (uniform, or around
+        ``x_k`` with ``search_sigma``), and
         ``A = Q(s, k, c_k) - Q(s, k, x_k)``. Multi-pass: each action's value sees only its own slots,
         so one all-actions draw serves every action. Single pass: each action's draws keep the actor's
         parameters in the other actions' slots (K times the evaluations).
@@ -397,14 +435,22 @@ class PDQNLearner(nn.Module):
         n, b, w = x.shape
         m, k = self.actor_search, self.num_actions
         owner = self.owner.to(x.dtype)  # [K, W]: each slot belongs to one action
-        draws = torch.rand(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
-        candidates = self.param_low + draws * (self.param_high - self.param_low)  # [n, B, M, W]
+        if self.search_sigma is None:
+            draws = torch.rand(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
+            candidates = self.param_low + draws * (self.param_high - self.param_low)  # [n, B, M, W]
+        else:
+            noise = torch.randn(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
+            candidates = torch.minimum(torch.maximum(x.unsqueeze(2) + self.search_sigma * noise, self.param_low),
+                                       self.param_high)
         if self.multipass:
             tried = candidates
         else:  # candidate (k, j): the actor's parameters with k's slots from draw j
             mine = x[:, :, None, None, :]
             tried = (mine + owner[:, None, :] * (candidates[:, :, None] - mine)).reshape(n, b, k * m, w)
-        q = self.candidate_values(self.q, obs, torch.cat([x.unsqueeze(2), tried], dim=2))  # [n, B, 1 + ..., K]
+        tried = torch.cat([x.unsqueeze(2), tried], dim=2)
+        q = self.candidate_values(self.q, obs, tried)  # [n, B, 1 + ..., K]
+        if self.q2 is not None:  # the smaller of the two heads: draws that fool one head are not followed
+            q = torch.minimum(q, self.candidate_values(self.q2, obs, tried))
         own = q[:, :, 0]  # [n, B, K]
         drawn = q[:, :, 1:] if self.multipass else q[:, :, 1:].reshape(n, b, k, m, k).diagonal(dim1=2, dim2=4)
         best_q, best = drawn.max(dim=2)  # [n, B, K]: the best draw of each action
@@ -415,14 +461,19 @@ class PDQNLearner(nn.Module):
 
     def get_extra_state(self) -> dict:
         """Saved in ``state_dict``: the update count and both optimisers' states (a checkpoint resumes exactly)."""
-        return {"updates": self.updates, "calls": self.calls, "q_optimizer": self.q_optimizer.state_dict(),
-                "actor_optimizer": self.actor_optimizer.state_dict()}
+        state = {"updates": self.updates, "calls": self.calls, "q_optimizer": self.q_optimizer.state_dict(),
+                 "actor_optimizer": self.actor_optimizer.state_dict()}
+        if self.q2_optimizer is not None:
+            state["q2_optimizer"] = self.q2_optimizer.state_dict()
+        return state
 
     def set_extra_state(self, state: dict) -> None:
         self.updates = int(state["updates"])
         self.calls = int(state.get("calls", self.updates))
         self.q_optimizer.load_state_dict(state["q_optimizer"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        if self.q2_optimizer is not None:
+            self.q2_optimizer.load_state_dict(state["q2_optimizer"])
 
     @torch.no_grad()
     def set_initial_params(self, params: Tensor, weight: Tensor | None = None) -> None:

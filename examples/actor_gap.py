@@ -8,7 +8,11 @@ rule stops on the nearest peak of Q in x, which ``agent.actor_search=M`` is mean
 - the **gap**: over states the greedy policy visits, how much more Q gives the best of ``--draws``
   uniform parameter draws than the actor's own parameters, for the action it takes (scaled reward);
 - the greedy return and success of the actor, and of the same Q choosing as it acts among the actor's
-  parameters and the draws.
+  parameters and the draws;
+- for both, the **calibration**: the mean Q the policy's choice gets at the first state of an episode
+  against the mean discounted return that followed, in the learner's units (reward times
+  ``agent.reward_scale``). Q far above the return is overestimation, and a search that ranks draws
+  by such a Q follows its errors (``agent.twin_q``, ``agent.search_sigma``).
 
     python -m torchparam.run experiment=bench_goal runs=3 hydra.run.dir=outputs/goal
     python examples/actor_gap.py outputs/goal --episodes 200 --draws 64
@@ -55,31 +59,62 @@ def draws_q(learner, obs: torch.Tensor, draws: int, generator: torch.Generator):
     return q.reshape(n * b, draws + 1, -1), candidates.reshape(n * b, draws + 1, w)
 
 
-def search_policy(learner, draws: int, generator: torch.Generator):
-    """Greedy on Q over the actor's parameters and the draws, action by action."""
-    def act(obs: torch.Tensor) -> ParamAction:
-        q, candidates = draws_q(learner, obs, draws, generator)
+class SearchPolicy:
+    """Greedy on Q over the actor's parameters and the draws, action by action; ``last_q`` its choice's Q."""
+
+    def __init__(self, learner, draws: int, generator: torch.Generator):
+        self.learner, self.draws, self.generator = learner, draws, generator
+        self.last_q = torch.zeros(0)
+
+    def __call__(self, obs: torch.Tensor) -> ParamAction:
+        q, candidates = draws_q(self.learner, obs, self.draws, self.generator)
         best_q, best = q.max(dim=1)  # [R, K]
         action = best_q.argmax(dim=1)
         rows = torch.arange(obs.shape[0])
+        self.last_q = best_q[rows, action]
         params = candidates[rows, best[rows, action]]  # the draw that is best for the chosen action
-        return ParamAction(action, learner.env_params(action, params))
-    return act
+        return ParamAction(action, self.learner.env_params(action, params))
 
 
-def play(policy, env, episodes: int, generator: torch.Generator, on_step=None) -> np.ndarray:
-    """``[R, episodes]`` returns of ``policy`` on ``env``; ``on_step(obs, action)`` sees every step."""
-    obs, returns = env.reset(generator), [[] for _ in range(env.runs)]
+@torch.no_grad()
+def actor_q(learner, obs: torch.Tensor, action: ParamAction) -> torch.Tensor:
+    """``[R]`` Q of the executed action with the actor's parameters (the greedy policy's choice)."""
+    s = learner.to_nets(learner.scale_obs(obs))
+    x = learner.actor(s).clamp(learner.param_low, learner.param_high)
+    q = learner.from_nets(learner.q_values(learner.q, s, x))
+    return q.gather(1, action.action[:, None]).squeeze(1)
+
+
+def play(policy, env, episodes: int, generator: torch.Generator, on_step=None, q_of=None,
+         gamma: float = 1.0, reward_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``[R, episodes]`` returns of ``policy`` on ``env``, Q at every episode's first state (``q_of(obs,
+    action) [R]``, NaN without it) and the scaled discounted return from there; ``on_step(obs, action)``
+    sees every step."""
+    runs = env.runs
+    obs, returns = env.reset(generator), [[] for _ in range(runs)]
+    first_q, discounted = [[] for _ in range(runs)], [[] for _ in range(runs)]
+    start_q, rewards = [float("nan")] * runs, [[] for _ in range(runs)]
     while min(len(r) for r in returns) < episodes:
         action = policy(obs)
         if on_step is not None:
             on_step(obs, action)
+        q = q_of(obs, action) if q_of is not None else None
         result = env.step(action, generator)
+        ended = (result.terminated | result.truncated).tolist()
+        for r in range(runs):
+            if not rewards[r]:
+                start_q[r] = float(q[r]) if q is not None else float("nan")
+            rewards[r].append(float(result.reward[r]))
+            if ended[r]:
+                if len(first_q[r]) < episodes:
+                    first_q[r].append(start_q[r])
+                    discounted[r].append(reward_scale * sum(gamma ** t * x for t, x in enumerate(rewards[r])))
+                rewards[r] = []
         for r, value in enumerate(result.info["episode_return"].tolist()):
             if value == value and len(returns[r]) < episodes:
                 returns[r].append(value)
         obs = result.obs
-    return np.array(returns)
+    return np.array(returns), np.array(first_q), np.array(discounted)
 
 
 def main(argv=None) -> None:
@@ -105,9 +140,13 @@ def main(argv=None) -> None:
             gaps[r].append(max(float(gap[r]), 0.0))
 
     env = lambda: build(cfg.env, runs=runs, device=torch.device("cpu"))  # noqa: E731
-    actor = play(exp.agent.greedy, env(), args.episodes, torch.Generator().manual_seed(args.seed), record_gap)
-    search = play(search_policy(learner, args.draws, gen), env(), args.episodes,
-                  torch.Generator().manual_seed(args.seed))
+    units = dict(gamma=float(learner.gamma), reward_scale=float(exp.agent.reward_scale))
+    actor, actor_first_q, actor_g = play(exp.agent.greedy, env(), args.episodes,
+                                         torch.Generator().manual_seed(args.seed), record_gap,
+                                         q_of=lambda o, a: actor_q(learner, o, a), **units)
+    searcher = SearchPolicy(learner, args.draws, gen)
+    search, search_first_q, search_g = play(searcher, env(), args.episodes, torch.Generator().manual_seed(args.seed),
+                                            q_of=lambda o, a: searcher.last_q, **units)
     print(f"{args.run_dir} at step {exp.t}: {args.episodes} greedy episodes per run, {args.draws} draws per state")
     for r in range(runs):
         line = (f"run {r}: gap {np.mean(gaps[r]):.4f} (scaled reward; over {len(gaps[r])} states), "
@@ -115,6 +154,8 @@ def main(argv=None) -> None:
         if success is not None:
             line += (f"; success {np.mean(actor[r] >= success):.3f} and {np.mean(search[r] >= success):.3f}")
         print(line)
+        print(f"       first-state Q against the discounted return (scaled): actor {actor_first_q[r].mean():.3f} "
+              f"vs {actor_g[r].mean():.3f}, draws {search_first_q[r].mean():.3f} vs {search_g[r].mean():.3f}")
 
 
 if __name__ == "__main__":

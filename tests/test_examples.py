@@ -8,6 +8,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import numpy as np
 import torch
 from gymnasium.utils.env_checker import check_env
 
@@ -104,6 +105,11 @@ def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
             rf"run {r}: gap (\S+) \(scaled reward; over \d+ states\), greedy return (\S+) with the actor, (\S+) "
             r"with the draws; success (\S+) and (\S+)$", line).groups())
         assert gap >= 0 and 0 <= s_actor <= 1 and 0 <= s_draws <= 1 and actor <= 50 and draws <= 50
+    calibration = [line for line in out.splitlines() if "first-state Q against the discounted return" in line]
+    assert len(calibration) == 2
+    for line in calibration:
+        values = re.search(r"actor (\S+) vs (\S+), draws (\S+) vs (\S+)$", line).groups()
+        assert all(abs(float(v)) < 10 for v in values)  # finite, in scaled units (a goal is 50 * 0.02)
 
 
 def test_actor_gap_draws_and_search_policy_agree_with_the_q_head():
@@ -127,11 +133,48 @@ def test_actor_gap_draws_and_search_policy_agree_with_the_q_head():
     for j in range(6):  # every column is Q of that candidate, evaluated on its own
         expected = learner.q_values(learner.q, obs.unsqueeze(1), candidates[:, j].unsqueeze(1)).squeeze(1)
         torch.testing.assert_close(q[:, j], expected)
-    act = gap.search_policy(learner, 5, torch.Generator().manual_seed(3))(obs)
+    policy = gap.SearchPolicy(learner, 5, torch.Generator().manual_seed(3))
+    act = policy(obs)
     best_q, best = q.max(dim=1)  # [R, K]
     assert act.action.tolist() == best_q.argmax(dim=1).tolist()
     rows = torch.arange(3)
+    torch.testing.assert_close(policy.last_q, best_q[rows, act.action])
+    torch.testing.assert_close(gap.actor_q(learner, obs, act), learner.q_values(
+        learner.q, obs.unsqueeze(1), own.unsqueeze(1)).squeeze(1)[rows, act.action])
     torch.testing.assert_close(act.param, learner.env_params(act.action, candidates[rows, best[rows, act.action]]))
+
+
+def test_actor_gap_play_pairs_each_first_state_q_with_the_discounted_return_that_followed():
+    """Episodes of two steps paying 1 then 2, gamma 0.5, scale 0.1: every return 0.1 (1 + 0.5 * 2) = 0.2,
+    and the Q recorded is the one of each episode's first state, not of its second."""
+    from types import SimpleNamespace
+
+    gap = load("actor_gap")
+
+    class TwoSteps:
+        runs = 2
+
+        def __init__(self):
+            self.t = 0
+
+        def reset(self, generator):
+            self.t = 0
+            return torch.zeros(2, 1)
+
+        def step(self, action, generator):
+            self.t += 1
+            first = self.t % 2 == 1
+            done = torch.full((2,), not first)
+            reward = torch.full((2,), 1.0 if first else 2.0)
+            info = {"episode_return": torch.full((2,), float("nan") if first else 3.0)}
+            return SimpleNamespace(obs=torch.full((2, 1), float(self.t % 2)), reward=reward, terminated=done,
+                                   truncated=torch.zeros(2, dtype=torch.bool), info=info)
+
+    returns, first_q, discounted = gap.play(lambda obs: obs, TwoSteps(), 3, torch.Generator(),
+                                            q_of=lambda obs, action: obs[:, 0] + 5.0, gamma=0.5, reward_scale=0.1)
+    assert returns.tolist() == [[3.0] * 3] * 2
+    assert first_q.tolist() == [[5.0] * 3] * 2  # obs 0 at every first state, 1 at the second
+    np.testing.assert_allclose(discounted, 0.2)
 
 
 def test_training_successes_counts_the_rewards_that_reach_the_threshold_per_window(tmp_path):

@@ -26,7 +26,7 @@ from torch import Tensor
 
 import torchparam  # noqa: F401  (registers torchparam/Platform-v0)
 from torchparam.envs.gym_adapter import GymAdapter
-from torchparam.learners import PDQNLearner, Transition, evaluate_greedy
+from torchparam.learners import Experience, PDQNLearner, evaluate_greedy
 
 
 def build(args: argparse.Namespace) -> tuple[GymAdapter, GymAdapter, PDQNLearner]:
@@ -131,7 +131,7 @@ def main() -> None:
         action = learner.act(obs, gen)
         res = env.step(action, gen)
         t1 = time.perf_counter()
-        learner.observe(Transition(obs, action.action, action.param, res.reward, res.next_obs, res.terminated,
+        learner.observe(Experience(obs, action.action, action.param, res.reward, res.next_obs, res.terminated,
                                    res.truncated))
         learner.update(gen)
         t2 = time.perf_counter()

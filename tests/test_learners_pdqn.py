@@ -9,7 +9,7 @@ import torch
 
 from torchparam.envs.base import StepResult, TensorEnv
 from torchparam.errors import ConfigError
-from torchparam.learners import PDQNLearner, Transition, evaluate_greedy
+from torchparam.learners import Experience, PDQNLearner, evaluate_greedy
 from torchparam.spaces import ParamActionSpace
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -39,7 +39,7 @@ def _train(learner: PDQNLearner, env: TensorEnv, steps: int, seed: int = 0) -> N
     for _ in range(steps):
         act = learner.act(obs, gen)
         res = env.step(act, gen)
-        learner.observe(Transition(obs, act.action, act.param, res.reward, res.next_obs, res.terminated,
+        learner.observe(Experience(obs, act.action, act.param, res.reward, res.next_obs, res.terminated,
                                    res.truncated))
         learner.update(gen)
         obs = res.obs
@@ -99,7 +99,7 @@ def test_the_executed_parameters_are_stored_whatever_the_slot_layout():
     learner.replay.add = stored.append
     learner.last_params.copy_(torch.tensor([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]))
     yes = torch.ones(2, dtype=torch.bool)
-    learner.observe(Transition(torch.zeros(2, 2), torch.tensor([0, 1]), torch.tensor([[0.9, 0.0], [-0.7, -0.8]]),
+    learner.observe(Experience(torch.zeros(2, 2), torch.tensor([0, 1]), torch.tensor([[0.9, 0.0], [-0.7, -0.8]]),
                                torch.zeros(2), torch.zeros(2, 2), yes, ~yes))
     torch.testing.assert_close(stored[0].params, torch.tensor([[0.9, 0.2, 0.3], [0.4, -0.7, -0.8]]))
     torch.testing.assert_close(learner.last_params, torch.tensor([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]))  # untouched
@@ -223,7 +223,7 @@ def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 
         term = torch.rand(2, generator=data) < 0.2
         if change_run1:  # run 1 sees other numbers
             obs[1], reward[1], param[1] = obs[1] * 3 + 1, reward[1] * -5, -param[1]
-        learner.observe(Transition(obs, action, param, reward, torch.rand(2, 2, generator=data), term,
+        learner.observe(Experience(obs, action, param, reward, torch.rand(2, 2, generator=data), term,
                                    torch.zeros(2, dtype=torch.bool)))
         learner.update(draws)
         del i
@@ -261,10 +261,10 @@ def test_no_update_before_learning_starts_and_stats_after():
     gen = torch.Generator().manual_seed(0)
     for i in range(49):
         act = learner.act(torch.ones(1, 2), gen)
-        learner.observe(Transition(torch.ones(1, 2), act.action, act.param, torch.ones(1), torch.ones(1, 2),
+        learner.observe(Experience(torch.ones(1, 2), act.action, act.param, torch.ones(1), torch.ones(1, 2),
                                    torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)))
         assert learner.update(gen) == {}, i
-    learner.observe(Transition(torch.ones(1, 2), act.action, act.param, torch.ones(1), torch.ones(1, 2),
+    learner.observe(Experience(torch.ones(1, 2), act.action, act.param, torch.ones(1), torch.ones(1, 2),
                                torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)))
     stats = learner.update(gen)
     assert set(stats) == {"q_loss", "q_grad_norm", "actor_grad_norm"} and stats["q_loss"].shape == (1,)

@@ -7,7 +7,7 @@ import torch
 
 import torchparam  # noqa: F401  (registers torchparam/Platform-v0)
 from torchparam.envs.gym_adapter import GymAdapter
-from torchparam.learners import PDQNLearner, Transition, evaluate_greedy
+from torchparam.learners import Experience, PDQNLearner, evaluate_greedy
 
 
 @pytest.mark.slow
@@ -27,7 +27,7 @@ def test_pdqn_learns_platform_from_scratch():
         for _ in range(steps):
             act = learner.act(obs, gen)
             res = env.step(act, gen)
-            learner.observe(Transition(obs, act.action, act.param, res.reward, res.next_obs, res.terminated,
+            learner.observe(Experience(obs, act.action, act.param, res.reward, res.next_obs, res.terminated,
                                        res.truncated))
             learner.update(gen)
             obs = res.obs

@@ -9,7 +9,7 @@ import torch
 from torchparam.allocator import keep_freed_memory
 from torchparam.envs.goal import GoalEnv
 from torchparam.errors import ConfigError
-from torchparam.learners import PDQNLearner, Transition
+from torchparam.learners import Experience, PDQNLearner
 from torchparam.learners.priors import mpdqn_goal, mpdqn_platform, prior
 from torchparam.spaces import ParamActionSpace
 
@@ -66,7 +66,7 @@ def test_update_every_n_makes_one_update_in_n_calls():
     updates = []
     for _ in range(20):
         no = torch.zeros(2, dtype=torch.bool)
-        learner.observe(Transition(torch.rand(2, 17), torch.randint(0, 3, (2,)), torch.rand(2, 2), torch.rand(2),
+        learner.observe(Experience(torch.rand(2, 17), torch.randint(0, 3, (2,)), torch.rand(2, 2), torch.rand(2),
                                    torch.rand(2, 17), no, no))
         learner.update(gen)
         updates.append(learner.updates)

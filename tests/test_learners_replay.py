@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchparam.errors import ConfigError
-from torchparam.learners.replay import PrioritizedRunReplay, RunReplay, Transition
+from torchparam.learners.replay import Experience, PrioritizedRunReplay, RunReplay
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -17,7 +17,7 @@ def _add(buf: RunReplay, reward, terminated=None, truncated=None, runs: int = 2)
     term = no if terminated is None else torch.as_tensor(terminated)
     trunc = no if truncated is None else torch.as_tensor(truncated)
     obs = reward.unsqueeze(1).expand(runs, 3).clone()  # the observation records the reward, to check pairings
-    buf.add(Transition(obs, torch.zeros(runs, dtype=torch.long), torch.zeros(runs, 2), reward, obs + 0.5, term, trunc))
+    buf.add(Experience(obs, torch.zeros(runs, dtype=torch.long), torch.zeros(runs, 2), reward, obs + 0.5, term, trunc))
 
 
 def test_uniform_sampling_over_the_held_transitions_after_wrapping():

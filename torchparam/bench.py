@@ -267,7 +267,7 @@ def measure_deep(task: str, runs: int, updates: int, device: str = "cpu", seed: 
     import torch
 
     from torchparam.allocator import keep_freed_memory
-    from torchparam.learners import PDQNLearner, Transition
+    from torchparam.learners import Experience, PDQNLearner
     from torchparam.spaces import ParamActionSpace
 
     keep_freed_memory()
@@ -280,7 +280,7 @@ def measure_deep(task: str, runs: int, updates: int, device: str = "cpu", seed: 
                           actor_search=spec["actor_search"], generator=gen).to(device)
     s, no = spec["obs_dim"], torch.zeros(runs, dtype=torch.bool, device=device)
     for _ in range(500):
-        learner.observe(Transition(torch.rand(runs, s, device=device), torch.randint(0, k, (runs,), device=device),
+        learner.observe(Experience(torch.rand(runs, s, device=device), torch.randint(0, k, (runs,), device=device),
                                    torch.rand(runs, p, device=device) * 2 - 1, torch.rand(runs, device=device),
                                    torch.rand(runs, s, device=device), no, no))
     draws = torch.Generator(device=device).manual_seed(seed)

@@ -14,7 +14,7 @@ from torchparam.checks import Number, number
 from torchparam.errors import ConfigError
 from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import run_index
-from torchparam.learners import PDQNLearner, Transition, priors
+from torchparam.learners import Experience, PDQNLearner, priors
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 
@@ -120,7 +120,7 @@ class PDQNAgent(nn.Module):
             next_q = lr.from_nets(lr.q_values(lr.q, s_next, lr.actor(s_next))).amax(-1)
             td = reward + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
         learned = reward * self.reward_scale if self.reward_scale != 1.0 else reward
-        lr.observe(Transition(obs, action.action, action.param, learned, next_obs, terminated, truncated))
+        lr.observe(Experience(obs, action.action, action.param, learned, next_obs, terminated, truncated))
         with torch.enable_grad():
             lr.update(self._generator)
         self._scratch = None

@@ -7,7 +7,7 @@ The core of the second shape (docs/DEEP.md): every module imports only torch and
 from torchparam.learners.exploration import EpsilonOU, OrnsteinUhlenbeck
 from torchparam.learners.networks import BatchedLinear, MultiPassQ, ParamActor, clip_per_run_, polyak_update
 from torchparam.learners.pdqn import PDQNLearner, evaluate_greedy
-from torchparam.learners.replay import Batch, PrioritizedRunReplay, RunReplay, Transition
+from torchparam.learners.replay import Batch, Experience, PrioritizedRunReplay, RunReplay
 from torchparam.learners.targets import (
                                          bootstrapped_target,
                                          cacla_direction,
@@ -17,7 +17,7 @@ from torchparam.learners.targets import (
                                          n_step_return,
 )
 
-__all__ = ["Batch", "BatchedLinear", "EpsilonOU", "MultiPassQ", "OrnsteinUhlenbeck", "PDQNLearner", "ParamActor",
-           "PrioritizedRunReplay", "RunReplay", "Transition", "bootstrapped_target", "cacla_direction", "clip_per_run_",
+__all__ = ["Batch", "BatchedLinear", "EpsilonOU", "Experience", "MultiPassQ", "OrnsteinUhlenbeck", "PDQNLearner",
+           "ParamActor", "PrioritizedRunReplay", "RunReplay", "bootstrapped_target", "cacla_direction", "clip_per_run_",
            "discounted_returns", "evaluate_greedy", "invert_gradients", "mixed_target", "n_step_return",
            "polyak_update"]

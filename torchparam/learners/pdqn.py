@@ -14,7 +14,7 @@ from torchparam.checks import choice, integer, number
 from torchparam.errors import ConfigError
 from torchparam.learners.exploration import EpsilonOU
 from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, polyak_update
-from torchparam.learners.replay import Batch, PrioritizedRunReplay, RunReplay, Transition
+from torchparam.learners.replay import Batch, Experience, PrioritizedRunReplay, RunReplay
 from torchparam.learners.targets import bootstrapped_target, cacla_direction, invert_gradients, mixed_target
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -297,7 +297,7 @@ class PDQNLearner(nn.Module):
 
     # -------------------------------------------------------------------------------------- learning
     @torch.no_grad()
-    def observe(self, t: Transition) -> None:
+    def observe(self, t: Experience) -> None:
         """Store one transition of every run (``params`` either ``[R, P]`` as acted or ``[R, W]``).
 
         With ``[R, P]`` parameters, the chosen action's slots of the vector come from them and the
@@ -313,7 +313,7 @@ class PDQNLearner(nn.Module):
             full = torch.cat([self.last_params, self.last_params.new_zeros(params.shape[0], 1)], dim=1)
             index = torch.where(self.slot_used[t.action], self.slot_index[t.action], width)
             params = full.scatter_(1, index, params.to(full.dtype))[:, :width]
-        self.replay.add(Transition(self.scale_obs(t.obs), t.action, params, t.reward, self.scale_obs(t.next_obs),
+        self.replay.add(Experience(self.scale_obs(t.obs), t.action, params, t.reward, self.scale_obs(t.next_obs),
                                    t.terminated, t.truncated))
         self.explorer.end_episodes(t.terminated | t.truncated)
 

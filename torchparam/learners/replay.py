@@ -12,8 +12,9 @@ from torchparam.errors import ConfigError
 from torchparam.learners.targets import NStep, discounted_returns, n_step_return
 
 
-class Transition(NamedTuple):
-    """One lockstep transition of R runs, as the learners store it.
+class Experience(NamedTuple):
+    """One lockstep transition of R runs, as the learners store it (the explorers' view of a step is
+    :class:`torchparam.explore.base.Transition`, with the action as a ``ParamAction``).
 
     Attributes:
         obs: ``[R, S]`` the state acted in.
@@ -38,7 +39,7 @@ class Batch(NamedTuple):
     """A minibatch of B transitions per run, every tensor ``[R, B, ...]``.
 
     Attributes:
-        obs, action, params: as in :class:`Transition`.
+        obs, action, params: as in :class:`Experience`.
         reward: ``[R, B]`` discounted sum of the rewards of the n-step window.
         discount: ``[R, B]`` ``gamma^m``, 0 where the window ended in a termination.
         next_obs: ``[R, B, S]`` the bootstrap state (``next_obs`` of the window's last transition).
@@ -134,7 +135,7 @@ class RunReplay(nn.Module):
         self._count = int(self.count)
 
     @torch.no_grad()
-    def add(self, t: Transition) -> None:
+    def add(self, t: Experience) -> None:
         """Write one transition of every run; where an episode ended, fill its Monte-Carlo returns."""
         r = self.runs
         if t.obs.shape != (r, self.obs.shape[2]) or t.params.shape != (r, self.params.shape[2]):
@@ -237,7 +238,7 @@ class PrioritizedRunReplay(RunReplay):
         self.register_buffer("max_priority", torch.ones(runs))
 
     @torch.no_grad()
-    def add(self, t: Transition) -> None:
+    def add(self, t: Experience) -> None:
         slot = self._count % self.capacity
         super().add(t)
         self.priority[:, slot] = self.max_priority

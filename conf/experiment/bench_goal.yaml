@@ -2,7 +2,7 @@
 # The library's best agent on Robot Soccer Goal: multi-pass P-DQN with MP-DQN's Goal settings
 # (cycraig/MP-DQN run_goal_pdqn.py: gamma 0.95, replay 20,000, learning from 128 transitions, Q lr 1e-3,
 # clip 1, 256 hidden units, rewards / 50, the 17 scaled features), learned from scratch, with an actor
-# learning rate 10x MP-DQN's, the actor's search among 16 draws and prioritized replay; at the end every run
+# learning rate 10x MP-DQN's, the actor's search among 16 draws around its parameters and prioritized replay; at the end every run
 # plays 1000 greedy episodes (final_greedy_success: the fraction that score). docs/BENCHMARKS.md. MP-DQN's
 # published protocol (hand-crafted starting actor, its own exploration, its actor learning rate, no search,
 # uniform replay):
@@ -29,6 +29,8 @@ agent:
                      # (seed 0, 3 runs, ~200,000 steps: success 0.275 with 1e-4 against 0.114 with 1e-5)
   actor_search: 16   # the gradient alone stops on the shot nearest the keeper (docs/BENCHMARKS.md); seed 0,
                      # 3 runs, 100,000 steps: success 0.566 with it, against 0.275 at 205,800 steps without
+  search_sigma: 0.3  # the draws around the actor's parameters, not uniform: tuning seeds 1000, 0, 4000, 75,000 steps,
+                     # success 0.645, 0.369, 0.536 with it against 0.477, 0.407, 0.193 (docs/BENCHMARKS.md)
   prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
                      # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)
   tau_q: 0.1

@@ -90,9 +90,10 @@ class PDQNLearner(nn.Module):
         clip_grad: per-run gradient norm bound (0: none).
         actor_rule: ``pdqn`` or ``cacla``.
         actor_search: M > 0 adds to the actor's ascent, per minibatch state and action k,
-            ``max(A, 0) * (c_k - x_k(s)) / B`` with ``c_k`` the best under ``Q(s, k, .)`` of M uniform draws
-            in k's bounds and ``A = Q(s, k, c_k) - Q(s, k, x_k(s))`` (0: none, MP-DQN). It costs M extra
-            multi-pass Q evaluations per minibatch state (single pass: K M; see :meth:`search_direction`).
+            ``max(A, 0) * (c_k - x_k(s)) / B`` with ``c_k`` the best under ``Q(s, k, .)`` of M draws in k's
+            bounds (uniform, or ``search_sigma``'s) and ``A = Q(s, k, c_k) - Q(s, k, x_k(s))`` (0: none, MP-DQN).
+            It costs M extra multi-pass Q evaluations per minibatch state (single pass: K M; see
+            :meth:`search_direction`).
         search_sigma: None draws uniformly in the bounds; a number draws around the actor's own parameters,
             ``x + sigma N(0, 1)`` clipped into them (in the networks' units: [-1, 1] with ``rescale``), so that
             the search climbs Q where the replay has data instead of chasing its errors far from it.
@@ -179,7 +180,6 @@ class PDQNLearner(nn.Module):
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):
             raise ConfigError(f"twin_q must be true or false, got {twin_q!r}")
-        self.twin_q = twin_q
 
         # the all-actions parameter vector: action k owns slots offset_k .. offset_k + size_k
         width = sum(sizes)

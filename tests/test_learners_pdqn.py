@@ -202,6 +202,34 @@ def test_search_with_sigma_draws_around_the_actor_within_the_bounds():
     assert got[1, 0].abs().max() == 0 and got.abs().sum() > 0
 
 
+def test_search_weight_scales_the_search_term_and_leaves_the_gradient_term():
+    """The actor's gradient is linear in the ascent: grad(3) - grad(1) == 2 (grad(2) - grad(1))."""
+    grads = {}
+    for weight in (1.0, 2.0, 3.0):
+        learner = _learner(1, actor_search=4, search_sigma=0.5, search_weight=weight, clip_grad=0.0,
+                           learning_starts=32)
+        _feed_one(learner, 32)
+        learner.update(torch.Generator().manual_seed(5))
+        grads[weight] = torch.cat([p.grad.flatten() for p in learner.actor.parameters()])
+    search_part = grads[2.0] - grads[1.0]
+    assert search_part.abs().max() > 1e-4 * grads[1.0].abs().max()  # the weight changes the step
+    torch.testing.assert_close(grads[3.0] - grads[1.0], 2 * search_part, rtol=1e-3, atol=1e-7)
+    assert (grads[1.0] - search_part).abs().max() > 1e-4 * grads[1.0].abs().max()  # the gradient term stays
+
+
+def _one_experience(data: torch.Generator) -> Experience:
+    return Experience(torch.rand(1, 2, generator=data), torch.randint(0, 3, (1,), generator=data),
+                      torch.rand(1, 1, generator=data) * 2 - 1, torch.rand(1, generator=data),
+                      torch.rand(1, 2, generator=data), torch.rand(1, generator=data) < 0.3,
+                      torch.zeros(1, dtype=torch.bool))
+
+
+def _feed_one(learner: PDQNLearner, steps: int) -> None:
+    data = torch.Generator().manual_seed(3)
+    for _ in range(steps):
+        learner.observe(_one_experience(data))
+
+
 @pytest.mark.parametrize("search, near", [(0, -0.6), (16, 0.6)])
 def test_search_leaves_a_local_peak_where_the_gradient_stays(search, near):
     """Started on the lower peak, the gradient rule stays there; the draws find the higher one."""
@@ -298,6 +326,8 @@ def test_config_errors_name_the_key():
         PDQNLearner(1, 2, space, actor_search=-1)
     with pytest.raises(ConfigError, match="search_sigma must be .*, got 0"):
         PDQNLearner(1, 2, space, actor_search=4, search_sigma=0)
+    with pytest.raises(ConfigError, match="search_weight must be .*, got -1"):
+        PDQNLearner(1, 2, space, actor_search=4, search_weight=-1)
     with pytest.raises(ConfigError, match="twin_q must be true or false, got 'yes'"):
         PDQNLearner(1, 2, space, twin_q="yes")
 

@@ -97,6 +97,10 @@ class PDQNLearner(nn.Module):
         search_sigma: None draws uniformly in the bounds; a number draws around the actor's own parameters,
             ``x + sigma N(0, 1)`` clipped into them (in the networks' units: [-1, 1] with ``rescale``), so that
             the search climbs Q where the replay has data instead of chasing its errors far from it.
+        search_weight: factor on the search's direction in the actor's ascent. Where Q is locally linear
+            with slope g, the gradient term is about g and the search's about g * |c - x|^2, so with draws
+            of width sigma the search weighs about sigma^2 of the gradient: a weight of 1 / sigma^2 puts
+            the two on a par.
         twin_q: a second Q-head and target, trained on the same minibatches; targets bootstrap from the
             smaller of the two target values of each action and the search ranks its draws by the smaller
             of the two heads (TD3's clipped double Q, Fujimoto et al. 2018): an actor that maximises one
@@ -139,7 +143,7 @@ class PDQNLearner(nn.Module):
                  loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
-                 search_sigma: float | None = None, twin_q: bool = False,
+                 search_sigma: float | None = None, search_weight: float = 1.0, twin_q: bool = False,
                  inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
@@ -177,6 +181,7 @@ class PDQNLearner(nn.Module):
         self.actor_rule = choice("actor_rule", actor_rule, ACTOR_RULES)
         self.actor_search = integer("actor_search", actor_search, ge=0)
         self.search_sigma = None if search_sigma is None else number("search_sigma", search_sigma, gt=0)
+        self.search_weight = number("search_weight", search_weight, gt=0)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):
             raise ConfigError(f"twin_q must be true or false, got {twin_q!r}")
@@ -368,7 +373,8 @@ class PDQNLearner(nn.Module):
                     mask = self.owner[b.action]  # [R, B, W]: the executed action's slots
                     ascent = cacla_direction(b.params * mask, x.detach() * mask, target - own) / b.reward.shape[1]
             if self.actor_search:
-                ascent = ascent + self.search_direction(b.obs, x.detach(), generator) / x.shape[1]
+                search = self.search_direction(b.obs, x.detach(), generator) / x.shape[1]
+                ascent = ascent + self.search_weight * search  # x * 1.0 == x: weight 1 keeps earlier runs' bits
             grads = torch.autograd.grad(x, a_params, grad_outputs=-ascent)
         a_norm = clip_per_run_(grads, self.clip_grad)
         for p, g in zip(a_params, grads):

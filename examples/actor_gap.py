@@ -14,6 +14,10 @@ rule stops on the nearest peak of Q in x, which ``agent.actor_search=M`` is mean
   ``agent.reward_scale``). Q far above the return is overestimation, and a search that ranks draws
   by such a Q follows its errors (``agent.twin_q``, ``agent.search_sigma``).
 
+- the **ascent shares**: on minibatches of the run's replay, the size of the actor's gradient term
+  and of its (weighted) search term, and the cosine between them: a search far smaller than the
+  gradient, or pointing against it, cannot pull the actor off the gradient's peak (``agent.search_weight``).
+
     python -m torchparam.run experiment=bench_goal runs=3 hydra.run.dir=outputs/goal
     python examples/actor_gap.py outputs/goal --episodes 200 --draws 64
 """
@@ -57,6 +61,22 @@ def draws_q(learner, obs: torch.Tensor, draws: int, generator: torch.Generator):
     states = s.unsqueeze(2).expand(n, b, draws + 1, s.shape[-1])
     q = learner.q_values(learner.q, states.reshape(n, -1, s.shape[-1]), candidates.reshape(n, -1, w))
     return q.reshape(n * b, draws + 1, -1), candidates.reshape(n * b, draws + 1, w)
+
+
+@torch.no_grad()
+def ascent_shares(learner, batches: int, generator: torch.Generator) -> tuple[np.ndarray, ...]:
+    """``[nets]`` mean norms of the actor's gradient term and its weighted search term over ``batches``
+    replay minibatches (the update's rule and scale), and the mean cosine between the two."""
+    grad, search, cosine = [], [], []
+    for _ in range(batches):
+        obs = learner.replay.sample(learner.batch_size, generator).obs
+        x = learner.actor(obs)
+        g = learner.gradient_ascent(obs, x).flatten(1)
+        d = learner.search_weight * learner.search_direction(obs, x, generator).flatten(1) / x.shape[1]
+        grad.append(g.norm(dim=1))
+        search.append(d.norm(dim=1))
+        cosine.append(torch.nn.functional.cosine_similarity(g, d, dim=1))
+    return tuple(torch.stack(v).mean(0).numpy() for v in (grad, search, cosine))
 
 
 class SearchPolicy:
@@ -122,6 +142,7 @@ def main(argv=None) -> None:
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--episodes", type=int, default=100, help="greedy episodes per run and policy")
     parser.add_argument("--draws", type=int, default=64, help="uniform parameter draws per state")
+    parser.add_argument("--batches", type=int, default=20, help="replay minibatches for the ascent shares")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -147,6 +168,7 @@ def main(argv=None) -> None:
     searcher = SearchPolicy(learner, args.draws, gen)
     search, search_first_q, search_g = play(searcher, env(), args.episodes, torch.Generator().manual_seed(args.seed),
                                             q_of=lambda o, a: searcher.last_q, **units)
+    shares = ascent_shares(learner, args.batches, gen) if learner.actor_search and not learner.shared else None
     print(f"{args.run_dir} at step {exp.t}: {args.episodes} greedy episodes per run, {args.draws} draws per state")
     for r in range(runs):
         line = (f"run {r}: gap {np.mean(gaps[r]):.4f} (scaled reward; over {len(gaps[r])} states), "
@@ -156,6 +178,9 @@ def main(argv=None) -> None:
         print(line)
         print(f"       first-state Q against the discounted return (scaled): actor {actor_first_q[r].mean():.3f} "
               f"vs {actor_g[r].mean():.3f}, draws {search_first_q[r].mean():.3f} vs {search_g[r].mean():.3f}")
+        if shares is not None:
+            print(f"       actor's ascent over {args.batches} replay minibatches: gradient {shares[0][r]:.3g}, "
+                  f"search {shares[1][r]:.3g} (x {learner.search_weight:g}), cosine {shares[2][r]:.3f}")
 
 
 if __name__ == "__main__":

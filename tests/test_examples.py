@@ -110,6 +110,39 @@ def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
     for line in calibration:
         values = re.search(r"actor (\S+) vs (\S+), draws (\S+) vs (\S+)$", line).groups()
         assert all(abs(float(v)) < 10 for v in values)  # finite, in scaled units (a goal is 50 * 0.02)
+    shares = re.findall(r"actor's ascent over 20 replay minibatches: gradient (\S+), search (\S+) \(x 1\), "
+                        r"cosine (\S+)$", out, re.MULTILINE)
+    assert len(shares) == 2  # the preset searches
+    for grad, search, cosine in shares:
+        assert float(grad) >= 0 and float(search) >= 0 and -1 <= float(cosine) <= 1
+
+
+def test_actor_gap_ascent_shares_are_the_update_s_two_terms():
+    """The gradient term is ``gradient_ascent``'s, the search term scales with ``search_weight``, and the
+    cosine is the two terms' on the same minibatch and draws."""
+    from torchparam.learners import Experience, PDQNLearner
+
+    gap = load("actor_gap")
+    space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    out = {}
+    for weight in (1.0, 4.0):
+        learner = PDQNLearner(2, 2, space, hidden=(8,), actor_hidden=(8,), batch_size=16, learning_starts=16,
+                              actor_search=4, search_sigma=0.5, search_weight=weight,
+                              generator=torch.Generator().manual_seed(0))
+        data = torch.Generator().manual_seed(1)
+        for _ in range(20):
+            learner.observe(Experience(torch.rand(2, 2, generator=data), torch.randint(0, 3, (2,), generator=data),
+                                       torch.rand(2, 1, generator=data) * 2 - 1, torch.rand(2, generator=data),
+                                       torch.rand(2, 2, generator=data), torch.ones(2, dtype=torch.bool),
+                                       torch.zeros(2, dtype=torch.bool)))
+        out[weight] = gap.ascent_shares(learner, 1, torch.Generator().manual_seed(2))
+        obs = learner.replay.sample(16, torch.Generator().manual_seed(2)).obs
+        grad = learner.gradient_ascent(obs, learner.actor(obs)).flatten(1).norm(dim=1)
+        np.testing.assert_allclose(out[weight][0], grad.detach().numpy(), rtol=1e-6)
+    np.testing.assert_allclose(out[4.0][0], out[1.0][0])
+    np.testing.assert_allclose(out[4.0][1], 4 * out[1.0][1], rtol=1e-5)
+    np.testing.assert_allclose(out[4.0][2], out[1.0][2], rtol=1e-5)
+    assert (out[1.0][1] > 0).all() and (np.abs(out[1.0][2]) <= 1).all()
 
 
 def test_actor_gap_draws_and_search_policy_agree_with_the_q_head():

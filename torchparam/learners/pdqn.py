@@ -362,11 +362,7 @@ class PDQNLearner(nn.Module):
         with torch.enable_grad():
             x = self.actor(b.obs)  # [R, B, W]
             if self.actor_rule == "pdqn":
-                x_in = x.detach().requires_grad_(True)
-                value = self.q_values(self.q, b.obs, x_in).sum(-1).mean(1)  # [R]: mean_b sum_k Q(s, k, x_k(s))
-                (ascent,) = torch.autograd.grad(value.sum(), x_in)
-                if self.inverting_gradients:
-                    ascent = invert_gradients(ascent, x.detach(), self.param_low, self.param_high)
+                ascent = self.gradient_ascent(b.obs, x.detach())
             else:
                 with torch.no_grad():
                     own = self.q_values(self.q, b.obs, x.detach()).gather(-1, b.action.unsqueeze(-1)).squeeze(-1)
@@ -392,6 +388,17 @@ class PDQNLearner(nn.Module):
                 polyak_update(target_net, net, 1.0)
         stats = {"q_loss": per_run.detach(), "q_grad_norm": q_norm, "actor_grad_norm": a_norm}
         self.stats = {key: value.expand(self.runs) for key, value in stats.items()}  # [R] in shared mode too
+
+    def gradient_ascent(self, obs: Tensor, x: Tensor) -> Tensor:
+        """``[nets, B, W]`` P-DQN's ascent: the slope of ``mean_b sum_k Q(s, k, x_k)`` at the actor's ``x``,
+        through the inverting-gradients bound with ``inverting_gradients``."""
+        with torch.enable_grad():
+            x_in = x.detach().requires_grad_(True)
+            value = self.q_values(self.q, obs, x_in).sum(-1).mean(1)  # [nets]
+            (ascent,) = torch.autograd.grad(value.sum(), x_in)
+        if self.inverting_gradients:
+            ascent = invert_gradients(ascent, x.detach(), self.param_low, self.param_high)
+        return ascent
 
     @torch.no_grad()
     def next_values(self, next_obs: Tensor) -> Tensor:

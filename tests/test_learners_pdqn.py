@@ -260,7 +260,8 @@ def _feed(learner: PDQNLearner, data_seed: int, change_run1: bool, steps: int = 
 @pytest.mark.parametrize("opts", [{}, {"n_step": 3, "beta": 0.5, "actor_rule": "cacla", "optimizer": "sgd"},
                                   {"target_update": "hard", "target_period": 20, "multipass": False, "loss": "huber"},
                                   {"actor_search": 4}, {"actor_search": 3, "multipass": False},
-                                  {"twin_q": True, "actor_search": 3, "search_sigma": 0.3}])
+                                  {"twin_q": True, "actor_search": 3, "search_sigma": 0.3},
+                                  {"target_noise": 0.2, "actor_search": 3, "search_weight": 2.0}])
 def test_runs_are_independent_bitwise(opts):
     """Changing run 1's data leaves run 0's weights, optimiser moments and targets bit for bit the same."""
     a = _learner(2, gamma=0.9, learning_starts=32, **opts)
@@ -328,6 +329,10 @@ def test_config_errors_name_the_key():
         PDQNLearner(1, 2, space, actor_search=4, search_sigma=0)
     with pytest.raises(ConfigError, match="search_weight must be .*, got -1"):
         PDQNLearner(1, 2, space, actor_search=4, search_weight=-1)
+    with pytest.raises(ConfigError, match="target_noise must be .*, got -0.1"):
+        PDQNLearner(1, 2, space, target_noise=-0.1)
+    with pytest.raises(ConfigError, match="target_noise_clip must be .*, got 0"):
+        PDQNLearner(1, 2, space, target_noise=0.2, target_noise_clip=0)
     with pytest.raises(ConfigError, match="twin_q must be true or false, got 'yes'"):
         PDQNLearner(1, 2, space, twin_q="yes")
 
@@ -359,6 +364,21 @@ def test_twin_q_bootstraps_from_the_smaller_target_value_of_each_action():
     assert bool((want < q1.amax(-1)).any())  # the second head does lower some targets
     single = _learner(2)
     torch.testing.assert_close(single.next_values(obs), q1.amax(-1))  # the same first heads without it
+
+
+def test_target_noise_values_the_target_at_clipped_noisy_parameters():
+    """``max_k Q'(s', k, clip(x' + clip(s N, -c, c)))``, restated with the same draws; none without it."""
+    learner = _learner(2, target_noise=0.4, target_noise_clip=0.3)
+    obs = torch.randn(2, 16, 2, generator=torch.Generator().manual_seed(1))
+    x = learner.actor_target(obs)
+    noise = (0.4 * torch.randn(x.shape, generator=torch.Generator().manual_seed(2))).clamp(-0.3, 0.3)
+    assert bool((noise.abs() == 0.3).any()) and bool((noise.abs() < 0.3).any())  # the noise clip is exercised
+    moved = (x + noise).clamp(-1.0, 1.0)
+    want = learner.q_values(learner.q_target, obs, moved).amax(-1)
+    torch.testing.assert_close(learner.next_values(obs, torch.Generator().manual_seed(2)), want)
+    plain = learner.q_values(learner.q_target, obs, x).amax(-1)
+    assert not torch.allclose(want, plain)
+    torch.testing.assert_close(_learner(2).next_values(obs, torch.Generator().manual_seed(2)), plain)
 
 
 def test_twin_q_search_follows_a_draw_only_where_both_heads_rate_it_higher():

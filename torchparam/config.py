@@ -160,6 +160,8 @@ class PDQNAgentConfig:
     actor_search: int = 0  # M > 0: also toward the best of M uniform draws under Q (Goal's two-peaked shots)
     search_sigma: float | None = None  # null: the draws are uniform in the bounds; a number: x(s) + sigma N(0, 1)
     search_weight: float = 1.0  # factor on the search's direction beside the gradient's (about 1 / sigma^2: on a par)
+    target_noise: float = 0.0  # TD3's target smoothing: x'(s') + clip(noise N(0, 1), +-clip) in the targets (0: none)
+    target_noise_clip: float = 0.5
     twin_q: bool = False  # a second Q-head; targets and the search take the smaller value (TD3's clipped double Q)
     inverting_gradients: bool = True
     shared: bool = False  # one learner fed by the R environment copies (else R independent learners)

@@ -106,6 +106,11 @@ class PDQNLearner(nn.Module):
             of the two heads (TD3's clipped double Q, Fujimoto et al. 2018): an actor that maximises one
             head also maximises its errors, and a head that bootstraps from them overestimates. Acting,
             the actor's gradient and the greedy policy use the first head.
+        target_noise: TD3's target policy smoothing (Fujimoto et al. 2018): the target's parameters are
+            ``x'(s') + clip(target_noise N(0, 1), -target_noise_clip, target_noise_clip)``, clipped into the
+            bounds (networks' units), so a target values a neighbourhood of the actor's parameters and not a
+            narrow peak of Q's errors (0: none, MP-DQN).
+        target_noise_clip: the bound on each coordinate of that noise.
         inverting_gradients: scale the actor's ascent directions by the distance to the bound they
             move toward (else they are used as they are).
         obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).
@@ -144,6 +149,7 @@ class PDQNLearner(nn.Module):
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
                  search_sigma: float | None = None, search_weight: float = 1.0, twin_q: bool = False,
+                 target_noise: float = 0.0, target_noise_clip: float = 0.5,
                  inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
@@ -182,6 +188,8 @@ class PDQNLearner(nn.Module):
         self.actor_search = integer("actor_search", actor_search, ge=0)
         self.search_sigma = None if search_sigma is None else number("search_sigma", search_sigma, gt=0)
         self.search_weight = number("search_weight", search_weight, gt=0)
+        self.target_noise = number("target_noise", target_noise, ge=0)
+        self.target_noise_clip = number("target_noise_clip", target_noise_clip, gt=0)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):
             raise ConfigError(f"twin_q must be true or false, got {twin_q!r}")
@@ -349,7 +357,7 @@ class PDQNLearner(nn.Module):
             b = self.replay.sample(self.batch_size, generator)
         # ---- the Q-head: regress Q(s, k, x_k) on the (mixed) target
         with torch.no_grad():
-            target = bootstrapped_target(b.reward, b.discount, self.next_values(b.next_obs))
+            target = bootstrapped_target(b.reward, b.discount, self.next_values(b.next_obs, generator))
             if self.beta > 0:
                 target = mixed_target(b.mc_return, target, self.beta, b.mc_valid)
         per_run, q_sa, q_norm = self._fit_q(self.q, self.q_optimizer, b, target)
@@ -401,9 +409,14 @@ class PDQNLearner(nn.Module):
         return ascent
 
     @torch.no_grad()
-    def next_values(self, next_obs: Tensor) -> Tensor:
-        """``[nets, B]`` ``max_k Q'(s', k, x'(s'))`` of the target networks; ``max_k min(Q1', Q2')`` with ``twin_q``."""
+    def next_values(self, next_obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """``[nets, B]`` ``max_k Q'(s', k, x'(s'))`` of the target networks; ``max_k min(Q1', Q2')`` with
+        ``twin_q``; ``x'`` smoothed by ``target_noise`` drawn from ``generator``."""
         next_x = self.actor_target(next_obs)
+        if self.target_noise > 0:
+            noise = torch.randn(next_x.shape, generator=generator, device=next_x.device, dtype=next_x.dtype)
+            noise = (self.target_noise * noise).clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_x = torch.minimum(torch.maximum(next_x + noise, self.param_low), self.param_high)
         q = self.q_values(self.q_target, next_obs, next_x)
         if self.q2_target is not None:
             q = torch.minimum(q, self.q_values(self.q2_target, next_obs, next_x))

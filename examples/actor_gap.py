@@ -72,7 +72,7 @@ def ascent_shares(learner, batches: int, generator: torch.Generator) -> tuple[np
         obs = learner.replay.sample(learner.batch_size, generator).obs
         x = learner.actor(obs)
         g = learner.gradient_ascent(obs, x).flatten(1)
-        d = learner.search_weight * learner.search_direction(obs, x, generator).flatten(1) / x.shape[1]
+        d = learner.search_ascent(obs, x, generator).flatten(1)
         grad.append(g.norm(dim=1))
         search.append(d.norm(dim=1))
         cosine.append(torch.nn.functional.cosine_similarity(g, d, dim=1))

@@ -377,8 +377,7 @@ class PDQNLearner(nn.Module):
                     mask = self.owner[b.action]  # [R, B, W]: the executed action's slots
                     ascent = cacla_direction(b.params * mask, x.detach() * mask, target - own) / b.reward.shape[1]
             if self.actor_search:
-                search = self.search_direction(b.obs, x.detach(), generator) / x.shape[1]
-                ascent = ascent + self.search_weight * search  # x * 1.0 == x: weight 1 keeps earlier runs' bits
+                ascent = ascent + self.search_ascent(b.obs, x.detach(), generator)
             grads = torch.autograd.grad(x, a_params, grad_outputs=-ascent)
         a_norm = clip_per_run_(grads, self.clip_grad)
         for p, g in zip(a_params, grads):
@@ -407,6 +406,11 @@ class PDQNLearner(nn.Module):
         if self.inverting_gradients:
             ascent = invert_gradients(ascent, x.detach(), self.param_low, self.param_high)
         return ascent
+
+    def search_ascent(self, obs: Tensor, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """``[nets, B, W]`` the search's share of the actor's ascent: ``search_weight`` times the
+        batch mean of :meth:`search_direction` (x * 1.0 == x: weight 1 keeps earlier runs' bits)."""
+        return self.search_weight * (self.search_direction(obs, x, generator) / x.shape[1])
 
     @torch.no_grad()
     def next_values(self, next_obs: Tensor, generator: torch.Generator | None = None) -> Tensor:

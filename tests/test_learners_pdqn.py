@@ -333,6 +333,12 @@ def test_config_errors_name_the_key():
         PDQNLearner(1, 2, space, target_noise=-0.1)
     with pytest.raises(ConfigError, match="target_noise_clip must be .*, got 0"):
         PDQNLearner(1, 2, space, target_noise=0.2, target_noise_clip=0)
+    with pytest.raises(ConfigError, match=r"value_bounds must be a list \[low, high\] of two numbers, got \[1.0\]"):
+        PDQNLearner(1, 2, space, value_bounds=[1.0])
+    with pytest.raises(ConfigError, match=r"value_bounds must have low < high, got \[1.0, 0.0\]"):
+        PDQNLearner(1, 2, space, value_bounds=[1.0, 0.0])
+    with pytest.raises(ConfigError, match="value_bounds\\[1\\] must be a finite number, got inf"):
+        PDQNLearner(1, 2, space, value_bounds=[0.0, float("inf")])
     with pytest.raises(ConfigError, match="twin_q must be true or false, got 'yes'"):
         PDQNLearner(1, 2, space, twin_q="yes")
 
@@ -379,6 +385,35 @@ def test_target_noise_values_the_target_at_clipped_noisy_parameters():
     plain = learner.q_values(learner.q_target, obs, x).amax(-1)
     assert not torch.allclose(want, plain)
     torch.testing.assert_close(_learner(2).next_values(obs, torch.Generator().manual_seed(2)), plain)
+
+
+def test_value_bounds_clamp_the_bootstrapped_value_and_nothing_else():
+    """``clamp(max_k Q'(s', k, x'), low, high)``: values outside are moved to the bound, those inside stay."""
+    plain = _learner(2)
+    obs = torch.randn(2, 64, 2, generator=torch.Generator().manual_seed(1))
+    free = plain.next_values(obs)
+    low, high = float(free.quantile(0.25)), float(free.quantile(0.75))
+    bounded = _learner(2, value_bounds=[low, high])
+    got = bounded.next_values(obs)
+    torch.testing.assert_close(got, free.clamp(low, high))
+    assert bool((got == low).any()) and bool((got == high).any())  # both bounds are exercised
+    inside = (free > low) & (free < high)
+    assert bool(inside.any()) and torch.equal(got[inside], free[inside])
+
+
+def test_value_bounds_keep_a_diverging_head_out_of_its_targets():
+    """A Q-head whose target network rates every state at 5 (no return can exceed 1) yields targets <= r + gamma."""
+    learner = _learner(1, gamma=0.9, value_bounds=[-1.0, 1.0])
+    with torch.no_grad():
+        for p_ in learner.q_target.parameters():
+            p_.zero_()
+        learner.q_target.out.bias.fill_(5.0)  # Q' = 5 everywhere
+    obs = torch.randn(1, 8, 2, generator=torch.Generator().manual_seed(0))
+    values = learner.next_values(obs)
+    assert bool((values <= 1.0).all())
+    unbounded = _learner(1, gamma=0.9)
+    unbounded.q_target.load_state_dict(learner.q_target.state_dict())
+    assert bool((unbounded.next_values(obs) > 1.0).all())
 
 
 def test_twin_q_search_follows_a_draw_only_where_both_heads_rate_it_higher():

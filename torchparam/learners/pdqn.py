@@ -23,6 +23,16 @@ OPTIMIZERS = ("adam", "sgd")
 TARGET_UPDATES = ("polyak", "hard")
 
 
+def _bounds(key: str, value: Any) -> tuple[float, float]:
+    """``(low, high)``, two finite numbers with low < high, or a ConfigError naming ``key``."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
+        raise ConfigError(f"{key} must be a list [low, high] of two numbers, got {value!r}")
+    low, high = number(f"{key}[0]", value[0]), number(f"{key}[1]", value[1])
+    if not low < high:
+        raise ConfigError(f"{key} must have low < high, got [{low}, {high}]")
+    return low, high
+
+
 class PDQNLearner(nn.Module):
     """Multi-pass P-DQN (Bester, James & Konidaris 2019, "Multi-Pass Q-Networks for Deep Reinforcement
     Learning with Parameterised Action Spaces"; P-DQN: Xiong et al. 2018) for R independent runs at once.
@@ -111,6 +121,10 @@ class PDQNLearner(nn.Module):
             bounds (networks' units), so a target values a neighbourhood of the actor's parameters and not a
             narrow peak of Q's errors (0: none, MP-DQN).
         target_noise_clip: the bound on each coordinate of that noise.
+        value_bounds: ``(low, high)``: the bootstrapped value ``max_k Q'(s', k, x'(s'))`` is clamped into it
+            before it enters a target (the learner's units: rewards times the agent's ``reward_scale``), so a
+            Q-head whose errors climb above any return the task pays cannot feed them back into its own
+            targets (None: no clamp, MP-DQN). On Goal scaled by 1/50 no return exceeds 1 (a goal).
         inverting_gradients: scale the actor's ascent directions by the distance to the bound they
             move toward (else they are used as they are).
         obs_low, obs_high: bounds of the observations, mapped to [-1, 1] (None: used as they come).
@@ -150,7 +164,7 @@ class PDQNLearner(nn.Module):
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
                  search_sigma: float | None = None, search_weight: float = 1.0, twin_q: bool = False,
                  target_noise: float = 0.0, target_noise_clip: float = 0.5,
-                 inverting_gradients: bool = True,
+                 value_bounds: Sequence[float] | None = None, inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
                  ou_sigma: float = 1e-4, random_params: bool = False, shared: bool = False,
@@ -190,6 +204,7 @@ class PDQNLearner(nn.Module):
         self.search_weight = number("search_weight", search_weight, gt=0)
         self.target_noise = number("target_noise", target_noise, ge=0)
         self.target_noise_clip = number("target_noise_clip", target_noise_clip, gt=0)
+        self.value_bounds = None if value_bounds is None else _bounds("value_bounds", value_bounds)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):
             raise ConfigError(f"twin_q must be true or false, got {twin_q!r}")
@@ -415,7 +430,7 @@ class PDQNLearner(nn.Module):
     @torch.no_grad()
     def next_values(self, next_obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """``[nets, B]`` ``max_k Q'(s', k, x'(s'))`` of the target networks; ``max_k min(Q1', Q2')`` with
-        ``twin_q``; ``x'`` smoothed by ``target_noise`` drawn from ``generator``."""
+        ``twin_q``; ``x'`` smoothed by ``target_noise`` drawn from ``generator``; clamped into ``value_bounds``."""
         next_x = self.actor_target(next_obs)
         if self.target_noise > 0:
             noise = torch.randn(next_x.shape, generator=generator, device=next_x.device, dtype=next_x.dtype)
@@ -424,7 +439,10 @@ class PDQNLearner(nn.Module):
         q = self.q_values(self.q_target, next_obs, next_x)
         if self.q2_target is not None:
             q = torch.minimum(q, self.q_values(self.q2_target, next_obs, next_x))
-        return q.amax(-1)
+        value = q.amax(-1)
+        if self.value_bounds is not None:
+            value = value.clamp(*self.value_bounds)
+        return value
 
     def _fit_q(self, net: MultiPassQ, optimizer: torch.optim.Optimizer, b: Batch, target: Tensor
                ) -> tuple[Tensor, Tensor, Tensor]:

@@ -124,3 +124,13 @@ def test_the_goal_preset_with_mpdqn_prior_starts_from_the_hand_crafted_actor():
         cfg = compose("config", overrides=["experiment=bench_platform", "runs=1", "agent.prior=mpdqn_goal"])
     with pytest.raises(ConfigError, match="agent.prior=mpdqn_goal needs 17 observation values and 4 parameters"):
         build_experiment(cfg)
+
+
+def test_value_bounds_from_the_command_line_reach_the_learner():
+    """``agent.value_bounds=[-1,1]`` (a Hydra list) becomes the learner's ``(low, high)``; null is none."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=bench_goal", "runs=1", "steps=10", "progress=false",
+                                           "agent.value_bounds=[-1,1]"])
+        plain = compose("config", overrides=["experiment=bench_goal", "runs=1", "steps=10", "progress=false"])
+    assert build_experiment(cfg).agent.learner.value_bounds == (-1.0, 1.0)
+    assert build_experiment(plain).agent.learner.value_bounds is None

@@ -110,9 +110,9 @@ def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
     for line in calibration:
         values = re.search(r"actor (\S+) vs (\S+), draws (\S+) vs (\S+)$", line).groups()
         assert all(abs(float(v)) < 10 for v in values)  # finite, in scaled units (a goal is 50 * 0.02)
-    shares = re.findall(r"actor's ascent over 20 replay minibatches: gradient (\S+), search (\S+) \(x 1\), "
+    shares = re.findall(r"actor's ascent over 20 replay minibatches: gradient (\S+), search (\S+) \(x 10\), "
                         r"cosine (\S+)$", out, re.MULTILINE)
-    assert len(shares) == 2  # the preset searches
+    assert len(shares) == 2  # the preset searches, its direction weighted 10
     for grad, search, cosine in shares:
         assert float(grad) >= 0 and float(search) >= 0 and -1 <= float(cosine) <= 1
 

@@ -2,11 +2,12 @@
 # The library's best agent on Robot Soccer Goal: multi-pass P-DQN with MP-DQN's Goal settings
 # (cycraig/MP-DQN run_goal_pdqn.py: gamma 0.95, replay 20,000, learning from 128 transitions, Q lr 1e-3,
 # clip 1, 256 hidden units, rewards / 50, the 17 scaled features), learned from scratch, with an actor
-# learning rate 10x MP-DQN's, the actor's search among 16 draws around its parameters and prioritized replay; at the end every run
+# learning rate 10x MP-DQN's, the actor's search among 16 draws around its parameters (weighted 10), TD3's target
+# smoothing and prioritized replay; at the end every run
 # plays 1000 greedy episodes (final_greedy_success: the fraction that score). docs/BENCHMARKS.md. MP-DQN's
 # published protocol (hand-crafted starting actor, its own exploration, its actor learning rate, no search,
-# uniform replay):
-#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0 agent.prioritized=false
+# no smoothing, uniform replay):
+#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0 agent.target_noise=0 agent.prioritized=false
 #   python -m torchparam.run experiment=bench_goal runs=3 seed=0
 defaults:
   - override /env: gym
@@ -31,6 +32,10 @@ agent:
                      # 3 runs, 100,000 steps: success 0.566 with it, against 0.275 at 205,800 steps without
   search_sigma: 0.3  # the draws around the actor's parameters, not uniform: tuning seeds 1000, 0, 4000, 75,000 steps,
                      # success 0.645, 0.369, 0.536 with it against 0.477, 0.407, 0.193 (docs/BENCHMARKS.md)
+  search_weight: 10  # the search's direction x 10 (about 1 / sigma^2: on a par with the gradient's), with
+  target_noise: 0.2  # TD3's target smoothing, which keeps the stronger search from chasing Q's overestimates:
+                     # tuning seeds 1000, 0, 4000, 75,000 steps, success 0.730, 0.675, 0.631 against 0.645, 0.369,
+                     # 0.536; held-out seed 6000, 300,000 steps, 0.683 with no decay (docs/BENCHMARKS.md)
   prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
                      # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)
   tau_q: 0.1

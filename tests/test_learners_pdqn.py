@@ -402,7 +402,7 @@ def test_value_bounds_clamp_the_bootstrapped_value_and_nothing_else():
 
 
 def test_value_bounds_keep_a_diverging_head_out_of_its_targets():
-    """A Q-head whose target network rates every state at 5 (no return can exceed 1) yields targets <= r + gamma."""
+    """A target head that rates every state at 5 (no return can exceed 1) bootstraps from 1 with bounds [-1, 1]."""
     learner = _learner(1, gamma=0.9, value_bounds=[-1.0, 1.0])
     with torch.no_grad():
         for p_ in learner.q_target.parameters():

@@ -122,6 +122,16 @@ def integer(key: str, value: Any, **bounds: Any) -> int:
     return Number(integer=True, **bounds)(key, value)
 
 
+def interval(key: str, value: Any) -> tuple[float, float]:
+    """``(low, high)`` from a list of two finite numbers with low < high (a Hydra list included)."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
+        raise ConfigError(f"{key} must be a list [low, high] of two numbers, got {value!r}")
+    low, high = number(f"{key}[0]", value[0]), number(f"{key}[1]", value[1])
+    if not low < high:
+        raise ConfigError(f"{key} must have low < high, got [{low}, {high}]")
+    return low, high
+
+
 def choice(key: str, value: Any, options: Sequence[str]) -> str:
     """``Choice(options)(key, value)``."""
     return Choice(tuple(options))(key, value)

@@ -10,7 +10,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
-from torchparam.checks import choice, integer, number
+from torchparam.checks import choice, integer, interval, number
 from torchparam.errors import ConfigError
 from torchparam.learners.exploration import EpsilonOU
 from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, polyak_update
@@ -21,16 +21,6 @@ from torchparam.spaces import ParamAction, ParamActionSpace
 ACTOR_RULES = ("pdqn", "cacla")
 OPTIMIZERS = ("adam", "sgd")
 TARGET_UPDATES = ("polyak", "hard")
-
-
-def _bounds(key: str, value: Any) -> tuple[float, float]:
-    """``(low, high)``, two finite numbers with low < high, or a ConfigError naming ``key``."""
-    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
-        raise ConfigError(f"{key} must be a list [low, high] of two numbers, got {value!r}")
-    low, high = number(f"{key}[0]", value[0]), number(f"{key}[1]", value[1])
-    if not low < high:
-        raise ConfigError(f"{key} must have low < high, got [{low}, {high}]")
-    return low, high
 
 
 class PDQNLearner(nn.Module):
@@ -204,7 +194,7 @@ class PDQNLearner(nn.Module):
         self.search_weight = number("search_weight", search_weight, gt=0)
         self.target_noise = number("target_noise", target_noise, ge=0)
         self.target_noise_clip = number("target_noise_clip", target_noise_clip, gt=0)
-        self.value_bounds = None if value_bounds is None else _bounds("value_bounds", value_bounds)
+        self.value_bounds = None if value_bounds is None else interval("value_bounds", value_bounds)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):
             raise ConfigError(f"twin_q must be true or false, got {twin_q!r}")

@@ -35,7 +35,8 @@ agent:
   search_weight: 10  # the search's direction x 10 (about 1 / sigma^2: on a par with the gradient's), with
   target_noise: 0.2  # TD3's target smoothing, which keeps the stronger search from chasing Q's overestimates:
                      # tuning seeds 1000, 0, 4000, 75,000 steps, success 0.730, 0.675, 0.631 against 0.645, 0.369,
-                     # 0.536; held-out seed 6000, 300,000 steps, 0.683 with no decay (docs/BENCHMARKS.md)
+                     # 0.536; ten held-out runs (seeds 6000-9000), 300,000 steps, 0.741 +- 0.076, no decay
+                     # (docs/BENCHMARKS.md)
   prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
                      # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)
   tau_q: 0.1

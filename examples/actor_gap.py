@@ -29,22 +29,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
 import torchparam.run  # noqa: F401  (registers the config schemas)
-from torchparam.app import build_experiment
-from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore
+from torchparam.app import load_run as load_experiment
 from torchparam.config import build
 from torchparam.spaces import ParamAction
 
 
 def load_run(run_dir: Path):
     """The config and the experiment of ``run_dir``, restored to its checkpoint, on the CPU."""
-    state = load_checkpoint(run_dir / CHECKPOINT)
-    cfg = OmegaConf.create(state["config"])
-    cfg.device = "cpu"  # the diagnosis draws and plays on the CPU, wherever the run was trained
-    exp = build_experiment(cfg)
-    restore(exp, state, run_dir / "metrics.npz")
+    cfg, exp = load_experiment(run_dir)  # the diagnosis draws and plays on the CPU, wherever the run was trained
     if not hasattr(exp.agent, "learner"):
         raise SystemExit(f"{run_dir} is not an agent=pdqn run")
     return cfg, exp

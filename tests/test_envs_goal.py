@@ -346,6 +346,16 @@ def test_reset_places_player_ball_and_keeper_as_the_reference():
     np.testing.assert_array_equal(env.reset(seed=3)[0], obs)
 
 
+def test_start_y_is_the_players_starting_height_of_the_current_episode():
+    env = GoalEnv()
+    assert math.isnan(env.start_y)  # no episode yet
+    obs, _ = env.reset(seed=3)
+    assert env.start_y == obs[1] == seeding.np_random(3)[0].uniform(-15, 15)
+    env.step((1, (np.zeros(2), np.array([0.0]), np.zeros(1))))  # a shot: the ball moves, the start does not
+    assert env.start_y == obs[1]
+    assert env.reset(seed=4)[0][1] == env.start_y != obs[1]
+
+
 # --------------------------------------------------------------------------------------------
 # each rule, by hand
 # --------------------------------------------------------------------------------------------

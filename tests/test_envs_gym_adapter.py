@@ -145,6 +145,25 @@ def test_next_obs_is_the_final_observation_and_obs_the_reset_one():
     assert r.obs.tolist() == [[1.0], [1.0]] and r.info["episode_return"].isnan().all()
 
 
+def test_last_info_keeps_the_tasks_own_info_and_the_final_infos_of_ended_copies():
+    from torchparam.envs.goal import register_goal
+
+    register_goal()
+    env = GymAdapter(2, id="torchparam/Goal-v0", seed=0)
+    env.reset()
+    assert env.last_info["macro_steps"].tolist() == [0, 0]
+    shot = act([1, 0], [[0.0, 0.0], [10.0, 0.0]])  # copy 0 shoots from the kick-off, copy 1 dribbles
+    for _ in range(100):
+        r = env.step(shot)
+        ended = (r.terminated | r.truncated).numpy()
+        if ended[0]:
+            break
+    final = env.last_info["final_info"]
+    assert final["_outcome"].tolist() == ended.tolist()  # Gymnasium's mask: whose final info is there
+    assert final["outcome"][0] in ("goal", "caught", "out", "time_limit")
+    assert env.last_info["macro_steps"][0] == 0  # copy 0's new episode, reset in the same step
+
+
 def test_a_time_limit_truncates_with_the_true_final_observation():
     env = GymAdapter(1, id="test/Counter-v0", seed=0, max_episode_steps=2)
     env.reset()

@@ -1,6 +1,7 @@
 """The examples run: a custom Gymnasium environment and a custom ExplorationModule under the library."""
 
 import importlib.util
+import math
 import os
 import re
 import subprocess
@@ -9,6 +10,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
@@ -22,6 +24,7 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
 def load(name):
     spec = importlib.util.spec_from_file_location(f"example_{name}", ROOT / "examples" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the class is made
     spec.loader.exec_module(module)
     return module
 
@@ -208,6 +211,34 @@ def test_actor_gap_play_pairs_each_first_state_q_with_the_discounted_return_that
     assert returns.tolist() == [[3.0] * 3] * 2
     assert first_q.tolist() == [[5.0] * 3] * 2  # obs 0 at every first state, 1 at the second
     np.testing.assert_allclose(discounted, 0.2)
+
+
+def test_goal_outcomes_tallies_every_episode_of_a_checkpointed_goal_run(tmp_path):
+    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
+        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={tmp_path}")
+    out = run("examples/goal_outcomes.py", str(tmp_path), "--episodes", "20", "--bins", "3")
+    assert f"{tmp_path} at step 200: 20 greedy episodes per run" in out
+    for r in range(2):
+        shares = re.search(rf"run {r}: goal ([\d.]+).*caught ([\d.]+).*out ([\d.]+).*time_limit ([\d.]+)", out).groups()
+        assert sum(map(float, shares)) == pytest.approx(1.0)
+        bands = re.search(rf"run {r} success by start height: \[-15, -5\) (\S+), \[-5, 5\) (\S+), \[5, 15\) (\S+)$",
+                          out, re.MULTILINE).groups()
+        assert all(v == "nan" or 0 <= float(v) <= 1 for v in bands)
+
+
+def test_goal_outcomes_bands_the_starts_and_counts_first_shots_by_hand():
+    module = load("goal_outcomes")
+    t = module.Tally()
+    t.add("goal", [0, 0, 2], -14.0)
+    t.add("caught", [1], 14.0)
+    t.add("caught", [0, 1], 15.0)  # the top edge falls in the last band
+    t.add("goal", [2], 1.0)
+    assert t.outcomes == {"goal": 2, "caught": 2}
+    assert t.steps["goal"] == [3, 1] and t.steps["caught"] == [1, 2]
+    assert t.failure_last_action == {"shoot-goal-left": 2}
+    assert (t.first_shot, t.first_shot_goals) == (2, 1)
+    assert t.by_start(2) == [(-15.0, 0.0, 1, 1.0), (0.0, 15.0, 3, pytest.approx(1 / 3))]
+    assert math.isnan(t.by_start(5)[1][3])  # [-9, -3): an empty band
 
 
 def test_training_successes_counts_the_rewards_that_reach_the_threshold_per_window(tmp_path):

@@ -92,6 +92,24 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
     return exp
 
 
+def load_run(run_dir: Path | str, device: str = "cpu") -> tuple[DictConfig, Experiment]:
+    """The config and the experiment of a finished or interrupted run, restored to its checkpoint.
+
+    For diagnoses of a trained agent (``examples/actor_gap.py``, ``examples/goal_outcomes.py``): the
+    experiment is built from the checkpoint's own config, on ``device`` wherever the run trained.
+
+    Raises:
+        CheckpointError: naming the file, when the checkpoint or its ``metrics.npz`` is missing or unreadable.
+    """
+    run_dir = Path(run_dir)
+    state = load_checkpoint(run_dir / CHECKPOINT)
+    cfg = OmegaConf.create(state["config"])
+    cfg.device = device
+    exp = build_experiment(cfg)
+    restore(exp, state, run_dir / METRICS)
+    return cfg, exp
+
+
 def with_first_values(cfg: DictConfig, combos: list[dict[str, Any]]) -> DictConfig:
     """A copy of ``cfg`` whose swept hyper-parameters hold the grid's first values, to build the modules
     with (see :func:`torchparam.sweep.first_values`); ``cfg`` itself when nothing is swept."""

@@ -145,7 +145,9 @@ class GoalEnv(gymnasium.Env):
     ``ScaledStateWrapper``. The declared space holds only bounds every observation keeps
     (velocities, the keeper's orientation; see docs/GOAL.md). ``info`` holds ``substeps`` (the
     reference's second observation), ``macro_steps``, ``outcome`` (``"goal"``, ``"caught"``,
-    ``"out"``, ``"time_limit"`` or ``None``) and ``time_limit``.
+    ``"out"``, ``"time_limit"`` or ``None``) and ``time_limit``. :attr:`start_y` is the player's
+    starting height of the current episode, the one random number of a start (for diagnoses:
+    ``examples/goal_outcomes.py``).
 
     Randomness comes only from ``self.np_random``, drawn in the reference's order: U(-15, 15)
     for the start; per acceleration (a kick of the ball, a dash of the player, every keeper
@@ -234,6 +236,7 @@ class GoalEnv(gymnasium.Env):
         self._ball = _Body(0.0, 0.0, 0.0, ball=True)
         self._started = False
         self._time = 0
+        self.start_y = math.nan
 
     # ---- Gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -258,6 +261,7 @@ class GoalEnv(gymnasium.Env):
         self._player, self._keeper, self._ball = player, keeper, ball
         self._started = True
         self._time = 0
+        self.start_y = float(py)
         return self._obs(), {"substeps": 0, "macro_steps": 0, "outcome": None, "time_limit": False}
 
     def step(self, action):

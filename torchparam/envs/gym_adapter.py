@@ -196,8 +196,10 @@ class GymAdapter(TensorEnv):
     Seeding: copy i is reset with seed ``seed + i``; with ``seed=None`` the seed is drawn from the
     generator handed to the first :meth:`reset`. ``info`` holds ``episode_return`` (``[R]``, the
     return of an episode that ended in this step, NaN elsewhere) and ``episode_length`` (its steps,
-    0 elsewhere). Checkpoints cannot hold a Gymnasium environment's state: a resumed run starts
-    new episodes.
+    0 elsewhere). :attr:`last_info` keeps the vector environment's own info of the last step, as
+    Gymnasium lays it out (``final_info`` holds the ended copies' last infos), for diagnoses that read
+    what the task reports (Goal's ``outcome``: ``examples/goal_outcomes.py``). Checkpoints cannot hold a
+    Gymnasium environment's state: a resumed run starts new episodes.
 
     Args:
         runs: R, the number of copies.
@@ -269,6 +271,7 @@ class GymAdapter(TensorEnv):
         self._return = torch.zeros(runs, dtype=torch.float64)
         self._length = torch.zeros(runs, dtype=torch.long)
         self._started = False
+        self.last_info: dict[str, Any] = {}
 
     def _tensor(self, array: np.ndarray) -> Tensor:
         return torch.as_tensor(np.asarray(array, dtype=np.float32), device=self.device)
@@ -284,7 +287,7 @@ class GymAdapter(TensorEnv):
         seed = self.seed
         if seed is None:
             seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator).item())
-        obs, _ = self.vec.reset(seed=seed)
+        obs, self.last_info = self.vec.reset(seed=seed)
         self._return.zero_()
         self._length.zero_()
         self._started = True
@@ -305,6 +308,7 @@ class GymAdapter(TensorEnv):
         kind = action.action.detach().cpu().numpy()
         param = self.native(action.action, action.param).detach().cpu().double().numpy()
         obs, reward, terminated, truncated, info = self.vec.step(self.layout.to_gym(kind, param))
+        self.last_info = info
         obs = self.obs_layout(obs, self.runs)
         next_obs = obs.copy()
         done = np.logical_or(terminated, truncated)

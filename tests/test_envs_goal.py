@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
 import sys
 import types
 import warnings
@@ -344,6 +345,28 @@ def test_reset_places_player_ball_and_keeper_as_the_reference():
     assert obs[9] == pytest.approx(math.atan2(ball[1] - keeper[1], ball[0] - keeper[0]), abs=1e-12)
     np.testing.assert_array_equal(obs[[2, 3, 7, 8, 12, 13]], 0.0)
     np.testing.assert_array_equal(env.reset(seed=3)[0], obs)
+
+
+def test_a_start_y_option_places_the_player_and_leaves_the_noise_as_it_was():
+    env, free = GoalEnv(), GoalEnv()
+    obs, _ = env.reset(seed=3, options={"start_y": 12.5})
+    ref, _ = free.reset(seed=3)
+    assert obs[1] == env.start_y == 12.5 and obs[0] == 0.0
+    assert obs[4] == math.atan2(-12.5, 20.0)  # facing the goal's centre from the new start
+    # the random height was drawn and discarded: the next draws are the free episode's
+    assert env.np_random.random() == free.np_random.random()
+    assert GoalEnv().reset(seed=3, options={})[0][1] == ref[1]
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"start_x": 1.0}, "options may hold only 'start_y', got ['start_x']"),
+    ({"start_y": 16.0}, "options['start_y'] must be a number in [-15, 15], got 16.0"),
+    ({"start_y": float("nan")}, "must be a number in [-15, 15], got nan"),
+    ({"start_y": "1"}, "got '1'"),
+])
+def test_bad_reset_options_raise_naming_the_key(options, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        GoalEnv().reset(seed=0, options=options)
 
 
 def test_start_y_is_the_players_starting_height_of_the_current_episode():

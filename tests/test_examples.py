@@ -241,6 +241,35 @@ def test_goal_outcomes_bands_the_starts_and_counts_first_shots_by_hand():
     assert math.isnan(t.by_start(5)[1][3])  # [-9, -3): an empty band
 
 
+def test_goal_open_loop_plays_plans_from_the_chosen_start_and_replays_the_best_on_fresh_seeds():
+    import gymnasium
+
+    from torchparam.envs.goal import ENV_ID, register_goal
+
+    module = load("goal_open_loop")
+    register_goal()
+    env = gymnasium.make(ENV_ID).unwrapped
+    assert module.plan_of(np.array([-3.0, 50.0, 9.0]), 2, 1) == [(0, 0.0), (0, 40.0), (1, 7.01)]  # clipped
+    plan = [(0, 2.9), (0, 0.0), (1, -4.8)]
+    by_hand = 0
+    for seed in range(4):
+        env.reset(seed=seed, options={"start_y": 12.5})
+        for kind, value in plan:
+            _, _, terminated, _, info = env.step(module.step_of(kind, value))
+            if terminated:
+                break
+        by_hand += info["outcome"] == "goal"
+    assert module.play(env, 12.5, plan, range(4)) == by_hand / 4
+    found = module.search(env, -5.0, kicks=(2,), iterations=2, population=6, elite=2, seeds=1, check_seeds=3,
+                          rng=np.random.default_rng(0))
+    assert len(found.plan) == 3 and found.plan[-1][0] in (1, 2) and 0 <= found.search_success <= 1
+    assert found.success == module.play(env, -5.0, found.plan, range(10_000, 10_003))
+    out = run("examples/goal_open_loop.py", "--start-y", "-5", "--iterations", "1", "--population", "3",
+              "--check-seeds", "2")
+    assert re.match(r"start y -5: best plan kick-to [\d.]+, kick-to [\d.]+, shoot-goal-(left|right) \S+; "
+                    r"success [\d.]+ on the search's seeds, [\d.]+ on 2 fresh ones$", out.strip())
+
+
 def test_training_successes_counts_the_rewards_that_reach_the_threshold_per_window(tmp_path):
     import numpy as np
 

@@ -244,13 +244,22 @@ class GoalEnv(gymnasium.Env):
 
         Args:
             seed: seeds ``self.np_random`` (the source of all randomness).
-            options: unused.
+            options: ``{"start_y": y}`` starts the player at height y in [-15, 15] instead of the
+                random one, for probing the task from chosen starts (``examples/goal_open_loop.py``);
+                the random height is still drawn and discarded, so the episode's noise is what it
+                would have been. Nothing else is read.
 
         Returns:
             The observation and ``{"substeps": 0, "macro_steps": 0, "outcome": None, "time_limit": False}``.
+
+        Raises:
+            ValueError: an ``options`` key other than ``start_y``, or a ``start_y`` that is not a number in [-15, 15].
         """
+        start_y = self._start_option(options)
         super().reset(seed=seed)
         py = self.np_random.uniform(-PITCH_WIDTH / 2, PITCH_WIDTH / 2)
+        if start_y is not None:
+            py = start_y
         player = _Body(0.0, float(py), 0.0, ball=False)
         player.orientation = player.angle_to(PITCH_LENGTH / 2, 0.0)
         ball = _Body(0.0 + INITIAL_BALL_OFFSET * float(np.cos(player.orientation)),
@@ -263,6 +272,20 @@ class GoalEnv(gymnasium.Env):
         self._time = 0
         self.start_y = float(py)
         return self._obs(), {"substeps": 0, "macro_steps": 0, "outcome": None, "time_limit": False}
+
+    @staticmethod
+    def _start_option(options: dict[str, Any] | None) -> float | None:
+        """The ``start_y`` of reset's options, checked (None: the random start)."""
+        if not options:
+            return None
+        unknown = sorted(set(options) - {"start_y"})
+        if unknown:
+            raise ValueError(f"Goal reset: options may hold only 'start_y', got {unknown}")
+        y = options["start_y"]
+        if isinstance(y, bool) or not isinstance(y, (int, float, np.floating, np.integer)) or \
+                not -PITCH_WIDTH / 2 <= float(y) <= PITCH_WIDTH / 2:
+            raise ValueError(f"Goal reset: options['start_y'] must be a number in [-15, 15], got {y!r}")
+        return float(y)
 
     def step(self, action):
         """Execute one macro action until it ends (see the class docstring).

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import gymnasium
 import numpy as np
 
-from torchparam.envs.goal import ENV_ID, GOAL_WIDTH, KICK_TO, PITCH_LENGTH, register_goal
+from torchparam.envs.goal import ACTION_NAMES, ENV_ID, GOAL_WIDTH, KICK_TO, PITCH_LENGTH, register_goal
 
 #: A plan: (action, parameter) pairs; kick-to's parameter is its x (it aims at (x, x): gym-goal's quirk),
 #: a shot's the height it aims at on the goal line.
@@ -101,8 +101,7 @@ def main(argv=None) -> None:
             raise SystemExit(f"--start-y must lie in [-15, 15], got {y}")
         found = search(env, y, iterations=args.iterations, population=args.population,
                        check_seeds=args.check_seeds, rng=rng)
-        names = ("kick-to", "shoot-goal-left", "shoot-goal-right")
-        plan = ", ".join(f"{names[k]} {v:.1f}" for k, v in found.plan)
+        plan = ", ".join(f"{ACTION_NAMES[k]} {v:.1f}" for k, v in found.plan)
         print(f"start y {y:g}: best plan {plan}; success {found.search_success:.2f} on the search's seeds, "
               f"{found.success:.2f} on {args.check_seeds} fresh ones")
 

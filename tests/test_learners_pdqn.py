@@ -202,6 +202,48 @@ def test_search_with_sigma_draws_around_the_actor_within_the_bounds():
     assert got[1, 0].abs().max() == 0 and got.abs().sum() > 0
 
 
+def test_search_uniform_replaces_the_last_local_draws_with_uniform_ones():
+    """``search_uniform=U``: the first M - U draws around the actor, then U uniform in the bounds, restated."""
+    space = ParamActionSpace(torch.tensor([[-1.0, -1.0], [0.0, 0.0]]), torch.tensor([[1.0, 1.0], [2.0, 2.0]]),
+                             sizes=[2, 1])
+    learner = PDQNLearner(2, 3, space, param_sizes=[2, 1], actor_search=5, search_sigma=0.1, search_uniform=2)
+    goal = torch.tensor([-0.8, 0.8, 0.2])  # far from the actor: only a uniform draw can come near it
+
+    def value(params):  # [..., W] -> [..., K]
+        d = (params - goal) ** 2
+        return -torch.stack([d[..., 0] + d[..., 1], d[..., 2]], dim=-1)
+
+    learner.candidate_values = lambda net, obs, params: value(params)
+    x = torch.tensor([[[0.9, -0.9, 1.9], [0.5, -0.5, 1.5]], [[0.8, -0.7, 1.8], [0.6, -0.6, 1.7]]])  # [R, B, W]
+    got = learner.search_direction(torch.zeros(2, 2, 3), x, torch.Generator().manual_seed(4))
+    gen = torch.Generator().manual_seed(4)
+    noise = torch.randn(2, 2, 5, 3, generator=gen)
+    far = torch.rand(2, 2, 2, 3, generator=gen)
+    low, high = torch.tensor([-1.0, -1.0, 0.0]), torch.tensor([1.0, 1.0, 2.0])
+    near = torch.minimum(torch.maximum(x.unsqueeze(2) + 0.1 * noise[:, :, :3], low), high)
+    cand = torch.cat([near, low + far * (high - low)], dim=2)
+    picked_far = 0
+    for r in range(2):
+        for b in range(2):
+            for k, slots in enumerate(([0, 1], [2])):
+                tried = [float(value(cand[r, b, j])[k]) for j in range(5)]
+                best = max(range(5), key=tried.__getitem__)
+                picked_far += best >= 3
+                want = max(tried[best] - float(value(x[r, b])[k]), 0.0) * (cand[r, b, best, slots] - x[r, b, slots])
+                torch.testing.assert_close(got[r, b, slots], want)
+    assert picked_far > 0  # a far draw won somewhere: the uniform part is exercised
+
+
+def test_search_uniform_needs_sigma_and_at_most_m_draws():
+    space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+    with pytest.raises(ConfigError, match="search_uniform: expected 0, or at most actor_search .*, got 2"):
+        PDQNLearner(1, 2, space, actor_search=4, search_uniform=2)  # uniform already: nothing to mix
+    with pytest.raises(ConfigError, match="search_uniform: expected .* at most actor_search \\(4\\).*, got 5"):
+        PDQNLearner(1, 2, space, actor_search=4, search_sigma=0.3, search_uniform=5)
+    with pytest.raises(ConfigError, match="search_uniform must be"):
+        PDQNLearner(1, 2, space, actor_search=4, search_sigma=0.3, search_uniform=-1)
+
+
 def test_search_weight_scales_the_search_term_and_leaves_the_gradient_term():
     """The actor's gradient is linear in the ascent: grad(3) - grad(1) == 2 (grad(2) - grad(1))."""
     grads = {}

@@ -159,6 +159,7 @@ class PDQNAgentConfig:
     actor_rule: str = "pdqn"  # pdqn: ascend sum_k Q(s, k, x(s)); cacla: toward better executed parameters
     actor_search: int = 0  # M > 0: also toward the best of M uniform draws under Q (Goal's two-peaked shots)
     search_sigma: float | None = None  # null: the draws are uniform in the bounds; a number: x(s) + sigma N(0, 1)
+    search_uniform: int = 0  # with search_sigma: the last U of the M draws uniform in the bounds (0: all local)
     search_weight: float = 1.0  # factor on the search's direction beside the gradient's (about 1 / sigma^2: on a par)
     target_noise: float = 0.0  # TD3's target smoothing: x'(s') + clip(noise N(0, 1), +-clip) in the targets (0: none)
     target_noise_clip: float = 0.5

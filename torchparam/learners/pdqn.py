@@ -97,6 +97,9 @@ class PDQNLearner(nn.Module):
         search_sigma: None draws uniformly in the bounds; a number draws around the actor's own parameters,
             ``x + sigma N(0, 1)`` clipped into them (in the networks' units: [-1, 1] with ``rescale``), so that
             the search climbs Q where the replay has data instead of chasing its errors far from it.
+        search_uniform: with ``search_sigma``, the last U of the M draws are uniform in the bounds instead,
+            so the search still sees the far parameters a local draw never reaches (Goal's touchline
+            starts, whose winning plans kick back across the pitch); 0: all M around the actor.
         search_weight: factor on the search's direction in the actor's ascent. Where Q is locally linear
             with slope g, the gradient term is about g and the search's about g * |c - x|^2, so with draws
             of width sigma the search weighs about sigma^2 of the gradient: a weight of 1 / sigma^2 puts
@@ -152,7 +155,8 @@ class PDQNLearner(nn.Module):
                  loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
-                 search_sigma: float | None = None, search_weight: float = 1.0, twin_q: bool = False,
+                 search_sigma: float | None = None, search_weight: float = 1.0, search_uniform: int = 0,
+                 twin_q: bool = False,
                  target_noise: float = 0.0, target_noise_clip: float = 0.5,
                  value_bounds: Sequence[float] | None = None, inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
@@ -192,6 +196,10 @@ class PDQNLearner(nn.Module):
         self.actor_search = integer("actor_search", actor_search, ge=0)
         self.search_sigma = None if search_sigma is None else number("search_sigma", search_sigma, gt=0)
         self.search_weight = number("search_weight", search_weight, gt=0)
+        self.search_uniform = integer("search_uniform", search_uniform, ge=0)
+        if self.search_uniform and (self.search_sigma is None or self.search_uniform > self.actor_search):
+            raise ConfigError(f"search_uniform: expected 0, or at most actor_search ({self.actor_search}) with "
+                              f"search_sigma set (search_sigma={self.search_sigma}), got {self.search_uniform}")
         self.target_noise = number("target_noise", target_noise, ge=0)
         self.target_noise_clip = number("target_noise_clip", target_noise_clip, gt=0)
         self.value_bounds = None if value_bounds is None else interval("value_bounds", value_bounds)
@@ -460,7 +468,7 @@ class PDQNLearner(nn.Module):
         """``[nets, B, W]``: for every state and action k, ``max(A, 0) * (c_k - x_k)`` on k's slots.
 
         ``c_k`` is the best under ``Q(s, k, .)`` of ``actor_search`` draws in k's bounds (uniform, or around
-        ``x_k`` with ``search_sigma``), and
+        ``x_k`` with ``search_sigma``, the last ``search_uniform`` of them uniform), and
         ``A = Q(s, k, c_k) - Q(s, k, x_k)``. Multi-pass: each action's value sees only its own slots,
         so one all-actions draw serves every action. Single pass: each action's draws keep the actor's
         parameters in the other actions' slots (K times the evaluations).
@@ -480,6 +488,11 @@ class PDQNLearner(nn.Module):
             noise = torch.randn(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
             candidates = torch.minimum(torch.maximum(x.unsqueeze(2) + self.search_sigma * noise, self.param_low),
                                        self.param_high)
+            if self.search_uniform:  # drawn after the local ones: U = 0 keeps earlier runs' bits
+                u = self.search_uniform
+                far = torch.rand(n, b, u, w, generator=generator, device=x.device, dtype=x.dtype)
+                far = self.param_low + far * (self.param_high - self.param_low)
+                candidates = torch.cat([candidates[:, :, :m - u], far], dim=2)
         if self.multipass:
             tried = candidates
         else:  # candidate (k, j): the actor's parameters with k's slots from draw j

@@ -429,6 +429,37 @@ def test_target_noise_values_the_target_at_clipped_noisy_parameters():
     torch.testing.assert_close(_learner(2).next_values(obs, torch.Generator().manual_seed(2)), plain)
 
 
+def test_target_noise_schedule_moves_the_width_linearly_then_holds():
+    """``target_noise_final``: 0.4 -> 0.1 over 100 updates: 0.25 at 50, 0.1 from 100 on, used in the targets."""
+    learner = _learner(2, target_noise=0.4, target_noise_final=0.1, target_noise_updates=100)
+    widths = {}
+    for updates in (0, 50, 100, 250):
+        learner.updates = updates
+        widths[updates] = learner.current_target_noise()
+    assert widths == pytest.approx({0: 0.4, 50: 0.25, 100: 0.1, 250: 0.1})
+    learner.updates = 50
+    obs = torch.randn(2, 16, 2, generator=torch.Generator().manual_seed(1))
+    x = learner.actor_target(obs)
+    noise = (0.25 * torch.randn(x.shape, generator=torch.Generator().manual_seed(2))).clamp(-0.5, 0.5)
+    want = learner.q_values(learner.q_target, obs, (x + noise).clamp(-1.0, 1.0)).amax(-1)
+    torch.testing.assert_close(learner.next_values(obs, torch.Generator().manual_seed(2)), want)
+    to_zero = _learner(2, target_noise=0.4, target_noise_final=0.0, target_noise_updates=10)
+    to_zero.updates = 10  # no smoothing left: the plain target, and no draw taken
+    gen = torch.Generator().manual_seed(2)
+    plain = to_zero.q_values(to_zero.q_target, obs, to_zero.actor_target(obs)).amax(-1)
+    torch.testing.assert_close(to_zero.next_values(obs, gen), plain)
+    assert torch.equal(gen.get_state(), torch.Generator().manual_seed(2).get_state())
+    assert _learner(2, target_noise=0.4).current_target_noise() == 0.4  # no schedule: constant
+
+
+def test_target_noise_schedule_needs_a_length():
+    space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+    with pytest.raises(ConfigError, match="target_noise_updates: expected a positive number .*, got 0"):
+        PDQNLearner(1, 2, space, target_noise=0.2, target_noise_final=0.05)
+    with pytest.raises(ConfigError, match="target_noise_final must be .*, got -0.1"):
+        PDQNLearner(1, 2, space, target_noise=0.2, target_noise_final=-0.1, target_noise_updates=10)
+
+
 def test_value_bounds_clamp_the_bootstrapped_value_and_nothing_else():
     """``clamp(max_k Q'(s', k, x'), low, high)``: values outside are moved to the bound, those inside stay."""
     plain = _learner(2)

@@ -163,6 +163,8 @@ class PDQNAgentConfig:
     search_weight: float = 1.0  # factor on the search's direction beside the gradient's (about 1 / sigma^2: on a par)
     target_noise: float = 0.0  # TD3's target smoothing: x'(s') + clip(noise N(0, 1), +-clip) in the targets (0: none)
     target_noise_clip: float = 0.5
+    target_noise_final: float | None = None  # a number: target_noise moves linearly to it (null: constant)
+    target_noise_updates: int = 0  # over this many updates (about steps, with update_every 1)
     value_bounds: List[float] | None = None  # [low, high]: bootstrapped values clamped into it (null: none)
     twin_q: bool = False  # a second Q-head; targets and the search take the smaller value (TD3's clipped double Q)
     inverting_gradients: bool = True

@@ -114,6 +114,11 @@ class PDQNLearner(nn.Module):
             bounds (networks' units), so a target values a neighbourhood of the actor's parameters and not a
             narrow peak of Q's errors (0: none, MP-DQN).
         target_noise_clip: the bound on each coordinate of that noise.
+        target_noise_final: None keeps ``target_noise`` throughout; a number moves it linearly to this
+            value over the first ``target_noise_updates`` updates and keeps it there: smoothing guards the
+            early search against Q's narrow overestimates, and later averages away the precise parameters
+            that the trained policy needs (Goal's dribbles).
+        target_noise_updates: the length of that schedule, in updates (counted in checkpoints).
         value_bounds: ``(low, high)``: the bootstrapped value ``max_k Q'(s', k, x'(s'))`` is clamped into it
             before it enters a target (the learner's units: rewards times the agent's ``reward_scale``), so a
             Q-head whose errors climb above any return the task pays cannot feed them back into its own
@@ -158,6 +163,7 @@ class PDQNLearner(nn.Module):
                  search_sigma: float | None = None, search_weight: float = 1.0, search_uniform: int = 0,
                  twin_q: bool = False,
                  target_noise: float = 0.0, target_noise_clip: float = 0.5,
+                 target_noise_final: float | None = None, target_noise_updates: int = 0,
                  value_bounds: Sequence[float] | None = None, inverting_gradients: bool = True,
                  obs_low: Tensor | None = None, obs_high: Tensor | None = None, epsilon_initial: float = 1.0,
                  epsilon_final: float = 0.01, epsilon_episodes: int = 1000, ou_theta: float = 0.15,
@@ -202,6 +208,12 @@ class PDQNLearner(nn.Module):
                               f"search_sigma set (search_sigma={self.search_sigma}), got {self.search_uniform}")
         self.target_noise = number("target_noise", target_noise, ge=0)
         self.target_noise_clip = number("target_noise_clip", target_noise_clip, gt=0)
+        self.target_noise_final = (None if target_noise_final is None
+                                   else number("target_noise_final", target_noise_final, ge=0))
+        self.target_noise_updates = integer("target_noise_updates", target_noise_updates, ge=0)
+        if self.target_noise_final is not None and self.target_noise_updates < 1:
+            raise ConfigError("target_noise_updates: expected a positive number of updates with target_noise_final "
+                              f"set (target_noise_final={self.target_noise_final}), got {self.target_noise_updates}")
         self.value_bounds = None if value_bounds is None else interval("value_bounds", value_bounds)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):
@@ -425,14 +437,22 @@ class PDQNLearner(nn.Module):
         batch mean of :meth:`search_direction` (x * 1.0 == x: weight 1 keeps earlier runs' bits)."""
         return self.search_weight * (self.search_direction(obs, x, generator) / x.shape[1])
 
+    def current_target_noise(self) -> float:
+        """The target smoothing's width at this update: ``target_noise``, or its schedule's point."""
+        if self.target_noise_final is None:
+            return self.target_noise
+        done = min(1.0, self.updates / self.target_noise_updates)
+        return self.target_noise + (self.target_noise_final - self.target_noise) * done
+
     @torch.no_grad()
     def next_values(self, next_obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """``[nets, B]`` ``max_k Q'(s', k, x'(s'))`` of the target networks; ``max_k min(Q1', Q2')`` with
         ``twin_q``; ``x'`` smoothed by ``target_noise`` drawn from ``generator``; clamped into ``value_bounds``."""
         next_x = self.actor_target(next_obs)
-        if self.target_noise > 0:
+        width = self.current_target_noise()
+        if width > 0:
             noise = torch.randn(next_x.shape, generator=generator, device=next_x.device, dtype=next_x.dtype)
-            noise = (self.target_noise * noise).clamp(-self.target_noise_clip, self.target_noise_clip)
+            noise = (width * noise).clamp(-self.target_noise_clip, self.target_noise_clip)
             next_x = torch.minimum(torch.maximum(next_x + noise, self.param_low), self.param_high)
         q = self.q_values(self.q_target, next_obs, next_x)
         if self.q2_target is not None:

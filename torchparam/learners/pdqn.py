@@ -502,17 +502,14 @@ class PDQNLearner(nn.Module):
         m, k = self.actor_search, self.num_actions
         owner = self.owner.to(x.dtype)  # [K, W]: each slot belongs to one action
         if self.search_sigma is None:
-            draws = torch.rand(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
-            candidates = self.param_low + draws * (self.param_high - self.param_low)  # [n, B, M, W]
+            candidates = self._uniform_draws(x, m, generator)  # [n, B, M, W]
         else:
             noise = torch.randn(n, b, m, w, generator=generator, device=x.device, dtype=x.dtype)
             candidates = torch.minimum(torch.maximum(x.unsqueeze(2) + self.search_sigma * noise, self.param_low),
                                        self.param_high)
             if self.search_uniform:  # drawn after the local ones: U = 0 keeps earlier runs' bits
                 u = self.search_uniform
-                far = torch.rand(n, b, u, w, generator=generator, device=x.device, dtype=x.dtype)
-                far = self.param_low + far * (self.param_high - self.param_low)
-                candidates = torch.cat([candidates[:, :, :m - u], far], dim=2)
+                candidates = torch.cat([candidates[:, :, :m - u], self._uniform_draws(x, u, generator)], dim=2)
         if self.multipass:
             tried = candidates
         else:  # candidate (k, j): the actor's parameters with k's slots from draw j
@@ -529,6 +526,12 @@ class PDQNLearner(nn.Module):
         picked = candidates.gather(2, best.unsqueeze(-1).expand(n, b, k, w))  # [n, B, K, W]
         target = (picked * owner).sum(2)
         return (advantage.unsqueeze(-1) * owner).sum(2) * (target - x)
+
+    def _uniform_draws(self, x: Tensor, count: int, generator: torch.Generator | None) -> Tensor:
+        """``[nets, B, count, W]`` parameters uniform in the bounds, for every state of ``x [nets, B, W]``."""
+        n, b, w = x.shape
+        draws = torch.rand(n, b, count, w, generator=generator, device=x.device, dtype=x.dtype)
+        return self.param_low + draws * (self.param_high - self.param_low)
 
     def get_extra_state(self) -> dict:
         """Saved in ``state_dict``: the update count and both optimisers' states (a checkpoint resumes exactly)."""

@@ -134,3 +134,26 @@ def test_value_bounds_from_the_command_line_reach_the_learner():
         plain = compose("config", overrides=["experiment=bench_goal", "runs=1", "steps=10", "progress=false"])
     assert build_experiment(cfg).agent.learner.value_bounds == (-1.0, 1.0)
     assert build_experiment(plain).agent.learner.value_bounds is None
+
+
+def test_the_policy_state_is_the_greedy_policy_and_goes_back_exactly():
+    exp = platform_experiment()
+    while exp.t < 150:
+        exp.step()
+    agent, obs = exp.agent, torch.linspace(-1, 1, 2 * exp.env.obs_dim).reshape(2, -1)
+    kept, before = agent.policy_state(), agent.greedy(obs)
+    assert {k.split(".")[0] for k in kept} == {"q", "actor"} and all(v.shape[0] == 2 for v in kept.values())
+    with torch.no_grad():
+        for p in agent.learner.actor.parameters():
+            p.add_(1.0)
+    assert not torch.equal(agent.greedy(obs).param, before.param)
+    agent.load_policy_state(kept)
+    after = agent.greedy(obs)
+    assert torch.equal(after.action, before.action) and torch.equal(after.param, before.param)
+    live = agent.learner.q.out.weight.detach().clone()
+    kept["q.out.weight"].add_(1.0)  # a copy: changing it leaves the agent alone
+    assert torch.equal(agent.learner.q.out.weight, live)
+    with pytest.raises(ConfigError, match=r"policy state: q.out.bias must be a tensor of shape \[2, 3\], got \[1, 3\]"):
+        agent.load_policy_state({**kept, "q.out.bias": torch.zeros(1, 3)})
+    with pytest.raises(ConfigError, match=r"\['q.extra'\] are not weights of this agent"):
+        agent.load_policy_state({**kept, "q.extra": torch.zeros(1)})

@@ -164,3 +164,116 @@ def test_each_curve_point_reaches_tensorboard_when_it_is_taken_not_at_the_end():
     exp.t = 150
     sink.on_steps(exp, 149, 1)
     assert written[1:] == [("eval/greedy_return", 150, 4.0), ("eval/greedy_success", 150, 0.75)]
+
+
+class Weighted:
+    """Greedy action ``w[learner]`` for every run of that learner; ``w`` ``[N]`` is its whole policy state."""
+
+    def __init__(self, runs, w):
+        self.runs, self.w = runs, torch.tensor(w)
+
+    def greedy(self, obs):
+        action = self.w.repeat_interleave(self.runs // len(self.w)).long()
+        return ParamAction(action, torch.zeros(obs.shape[0], 1))
+
+    def policy_state(self):
+        return {"w": self.w.clone()}
+
+    def load_policy_state(self, state):
+        self.w = state["w"].clone()
+
+
+def _curve(ev, exp, weights):
+    """One curve point per entry of ``weights`` (every 10 steps), the agent's policy set to it before."""
+    for w in weights:
+        exp.agent.w = torch.tensor(w)
+        exp.t += 10
+        ev.on_steps(exp, exp.t - 10, 10)
+
+
+def test_keep_best_keeps_each_learners_earliest_best_point_and_scores_it_at_the_end():
+    exp = type("Exp", (), {"agent": Weighted(2, [0, 0]), "t": 0})()
+    ev = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, episodes=2, final_episodes=3, success_return=1.0,
+                          keep_best=True)
+    # action 1 scores (return = episode length >= 1), action 0 never: run 0 is best at 10, run 1 at 20; the
+    # tie at 40 keeps the earlier point, and the last policy scores nothing
+    _curve(ev, exp, [[1, 0], [0, 1], [0, 0], [1, 1], [0, 0]])
+    assert ev.best_step.tolist() == [10, 20] and ev.best_score.tolist() == [1.0, 1.0]
+    ev.on_end(exp, "ok")
+    r = ev.results
+    assert r["final_greedy_success_per_run"] == [0.0, 0.0] and r["best_greedy_success_per_run"] == [1.0, 1.0]
+    assert r["best_greedy_return_per_run"] == [1.0, 2.0] and r["best_greedy_success"] == 1.0
+    assert r["best_step_per_run"] == [10, 20]
+    assert exp.agent.w.tolist() == [0, 0]  # the last policy is put back (the checkpoint saves it after)
+    saved = ev.arrays()
+    assert saved["best_step"].tolist() == [10, 20] and saved["best_policy.w"].tolist() == [1, 1]
+    # a resume goes on from the saved best: a later, better point still wins, a worse one does not
+    again = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, success_return=1.0, keep_best=True)
+    again.load(saved, upto=50, runs=2)
+    assert again.best_step.tolist() == [10, 20] and again.best_policy["w"].tolist() == [1, 1]
+
+
+def test_keep_best_ranks_by_return_without_success_and_by_the_learners_runs_in_shared_mode():
+    exp = type("Exp", (), {"agent": Weighted(2, [0]), "t": 0})()  # one learner for both runs
+    ev = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, episodes=1, final_episodes=2, keep_best=True)
+    _curve(ev, exp, [[1], [0]])
+    assert ev.best_step.tolist() == [10] and ev.best_score.tolist() == [1.5]  # the mean return of its 2 runs
+    ev.on_end(exp, "ok")
+    assert ev.results["best_step_per_run"] == [10, 10] and ev.results["best_greedy_return_per_run"] == [1.0, 2.0]
+    assert "best_greedy_success" not in ev.results
+
+
+def test_keep_best_is_refused_without_a_curve_or_without_weights_to_keep():
+    from torchparam.errors import ConfigError
+    from torchparam.evaluate import load_best_policy
+
+    with pytest.raises(ConfigError, match=r"evaluate.keep_best .* needs evaluate.every > 0, got 0"):
+        GreedyEvaluation(lambda: Countdown(1), seed=0, keep_best=True)
+    with pytest.raises(ConfigError, match="evaluate.keep_best must be true or false, got 'yes'"):
+        GreedyEvaluation(lambda: Countdown(1), seed=0, every=10, keep_best="yes")
+    ev = GreedyEvaluation(lambda: Countdown(1), seed=0, every=10, keep_best=True)
+    exp = type("Exp", (), {"agent": Always(1, 1), "t": 10})()
+    with pytest.raises(ConfigError, match="evaluate.keep_best keeps a deep agent's weights.*Always has no policy"):
+        ev.on_steps(exp, 0, 10)
+    with pytest.raises(CheckpointError, match="no best_policy.* weights: the run did not set evaluate.keep_best"):
+        load_best_policy({"eval_step": np.array([10])})
+
+
+def test_the_cli_keeps_the_best_policy_of_a_deep_agent(tmp_path):
+    from torchparam.evaluate import load_best_policy
+
+    # the native Platform (a Gymnasium environment cannot be checkpointed, so its resumed runs start new episodes)
+    settings = ["agent=pdqn", "env=platform", "runs=2", "seed=5", "agent.learning_starts=32", "agent.batch_size=32",
+                "evaluate.every=50", "evaluate.episodes=3", "evaluate.final_episodes=5", "evaluate.keep_best=true"]
+
+    def run(out, *extra):
+        res = subprocess.run([sys.executable, "-m", "torchparam.run", f"hydra.run.dir={out}", *extra],
+                             cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+        return json.loads((out / "summary.json").read_text())
+
+    s = run(tmp_path / "whole", *settings, "steps=150")
+    d = np.load(tmp_path / "whole" / "metrics.npz")
+    score = d["eval_greedy_return"]  # [R, 3] (no success_return: by return): each run's earliest maximum
+    assert s["best_step_per_run"] == [int(d["eval_step"][np.argmax(row)]) for row in score]
+    assert "best_greedy_success" not in s and len(set(score.ravel().tolist())) > 2  # the points do differ
+    for r, step in enumerate(s["best_step_per_run"]):  # a best at the last point is the last policy: same scores
+        if step == 150:
+            assert s["best_greedy_return_per_run"][r] == s["final_greedy_return_per_run"][r]
+    state = load_best_policy(tmp_path / "whole" / "metrics.npz")
+    assert {k.split(".")[0] for k in state} == {"q", "actor"} and all(v.shape[0] == 2 for v in state.values())
+    # stopped at 100 and resumed to 150: the same best, the same scores
+    run(tmp_path / "part", *settings, "steps=100")
+    resumed = run(tmp_path / "rest", f"resume={tmp_path / 'part'}", "steps=150")
+    for key in ("best_step_per_run", "best_greedy_return_per_run", "final_greedy_return_per_run"):
+        assert resumed[key] == s[key], key
+    again = load_best_policy(tmp_path / "rest" / "metrics.npz")
+    assert all(torch.equal(again[k], state[k]) for k in state)
+
+
+def test_keep_best_with_the_papers_agent_fails_at_the_start_by_name(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "steps=20", "evaluate.every=10",
+                          "evaluate.keep_best=true", f"hydra.run.dir={tmp_path}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "evaluate.keep_best keeps a deep agent's weights (agent=pdqn)" in res.stderr
+    assert not (tmp_path / "metrics.npz").exists()

@@ -22,7 +22,7 @@ from torchparam.allocator import keep_freed_memory
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
 from torchparam.config import build, check_run_config, to_container
 from torchparam.errors import CheckpointError, OutputError
-from torchparam.evaluate import GreedyEvaluation
+from torchparam.evaluate import BEST_PREFIX, GreedyEvaluation, policy_state_of
 from torchparam.experiment import CompiledStepper, EagerStepper, Experiment, Sink, stat_name
 from torchparam.guard import FiniteGuard
 from torchparam.hparams import run_hparams
@@ -221,12 +221,16 @@ def make_evaluation(cfg: DictConfig, exp: Experiment, metrics: Path | None) -> G
     runs, device = exp.env.runs, torch.device(cfg.device)
     evaluation = GreedyEvaluation(lambda: build(cfg.env, runs=runs, device=device), int(cfg.seed), every=ev.every,
                                   episodes=ev.episodes, final_episodes=ev.final_episodes,
-                                  success_return=ev.success_return, max_steps=ev.max_steps)
+                                  success_return=ev.success_return, max_steps=ev.max_steps,
+                                  keep_best=ev.keep_best)
+    if evaluation.keep_best:
+        policy_state_of(exp.agent)  # an agent without weights to keep fails now, not at the first curve point
     if metrics is not None and metrics.is_file():
         with np.load(metrics) as saved:
             if "eval_step" in saved:
-                evaluation.load({k: saved[k] for k in ("eval_step", "eval_greedy_return", "eval_greedy_success")
-                                 if k in saved}, exp.t, runs=runs)
+                evaluation.load({k: saved[k] for k in saved.files
+                                 if k in ("eval_step", "eval_greedy_return", "eval_greedy_success", "best_step",
+                                          "best_score") or k.startswith(BEST_PREFIX)}, exp.t, runs=runs)
     return evaluation
 
 

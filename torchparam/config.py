@@ -311,6 +311,7 @@ class EvaluateConfig:
     final_episodes: int = 0  # episodes per run at the end of a finished run (0: none)
     success_return: float | None = None  # an episode whose return reaches this is a success
     max_steps: int = 1_000_000  # a bound on the lockstep steps of one evaluation
+    keep_best: bool = False  # keep each learner's best curve-point policy and score it at the end (best_greedy_*)
 
 
 @dataclass

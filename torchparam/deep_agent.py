@@ -126,6 +126,34 @@ class PDQNAgent(nn.Module):
         self._scratch = None
         return Update(td_error=td, q_error=td, q=q, value=q.amax(-1))
 
+    def _policy_tensors(self) -> dict[str, Tensor]:
+        """The live tensors of the greedy policy: the Q-head's and the actor's weights and the actor's fixed
+        passthrough (a prior), each ``[N, ...]`` over the N learners; the Q-head's pass mask is structure."""
+        lr = self.learner
+        return {**{f"q.{key}": value for key, value in lr.q.named_parameters()},
+                **{f"actor.{key}": value for key, value in lr.actor.named_parameters()},
+                "actor.pass_weight": lr.actor.pass_weight, "actor.pass_bias": lr.actor.pass_bias}
+
+    def policy_state(self) -> dict[str, Tensor]:
+        """A copy of what the greedy policy is made of (target nets and optimizer left out), each tensor
+        ``[N, ...]`` over the N learners (R, or 1 in shared mode): what ``evaluate.keep_best`` keeps."""
+        return {key: value.detach().clone() for key, value in self._policy_tensors().items()}
+
+    @torch.no_grad()
+    def load_policy_state(self, state: Mapping[str, Tensor]) -> None:
+        """Put a :meth:`policy_state` back (all of its keys, with their shapes), leaving the rest of the learner."""
+        own = self._policy_tensors()
+        unknown = sorted(set(state) - set(own))
+        if unknown:
+            raise ConfigError(f"policy state: {unknown} are not weights of this agent's Q-head or actor")
+        for key, value in own.items():
+            given = state.get(key)
+            if given is None or tuple(given.shape) != tuple(value.shape):
+                raise ConfigError(f"policy state: {key} must be a tensor of shape {list(value.shape)}, "
+                                  f"got {None if given is None else list(given.shape)}")
+        for key, value in own.items():
+            value.copy_(state[key])
+
     def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:  # type: ignore[override]
         return {"learner": self.learner.state_dict()}
 

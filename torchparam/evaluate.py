@@ -14,7 +14,7 @@ from torch import Tensor
 from torchparam.agent import ParamActorCritic
 from torchparam.checks import Number, integer, optional
 from torchparam.envs.base import TensorEnv
-from torchparam.errors import CheckpointError
+from torchparam.errors import CheckpointError, ConfigError
 from torchparam.experiment import Experiment, Sink
 from torchparam.spaces import ParamAction
 
@@ -92,6 +92,34 @@ def evaluate_greedy(agent: Any, env: TensorEnv, episodes: int, generator: torch.
     return returns
 
 
+BEST_PREFIX = "best_policy."
+
+
+def policy_state_of(agent: Any) -> dict[str, Tensor]:
+    """``agent.policy_state()``, or a :class:`ConfigError` for an agent that has none (``evaluate.keep_best``)."""
+    if not (hasattr(agent, "policy_state") and hasattr(agent, "load_policy_state")):
+        raise ConfigError(f"evaluate.keep_best keeps a deep agent's weights (agent=pdqn); "
+                          f"{type(agent).__name__} has no policy_state")
+    return agent.policy_state()
+
+
+def load_best_policy(metrics: Any) -> dict[str, Tensor]:
+    """The weights that ``evaluate.keep_best`` kept in a run's ``metrics.npz`` (a path, or its loaded arrays), for
+    ``agent.load_policy_state``.
+
+    Raises:
+        CheckpointError: when the file holds none (a run without ``evaluate.keep_best``).
+    """
+    if isinstance(metrics, (str, bytes)) or hasattr(metrics, "__fspath__"):
+        with np.load(metrics, allow_pickle=False) as saved:
+            return load_best_policy({k: saved[k] for k in saved.files})
+    state = {key[len(BEST_PREFIX):]: torch.from_numpy(np.array(value)) for key, value in metrics.items()
+             if key.startswith(BEST_PREFIX)}
+    if not state:
+        raise CheckpointError("metrics.npz holds no best_policy.* weights: the run did not set evaluate.keep_best")
+    return state
+
+
 class GreedyEvaluation(Sink):
     """Greedy returns on a separate copy of the task: a learning curve every ``every`` steps and a final score.
 
@@ -99,6 +127,15 @@ class GreedyEvaluation(Sink):
     run's seed and the step, so the training run (its generator, its state) is untouched and a
     resumed run evaluates exactly as an uninterrupted one. At the end of a finished run every run
     plays ``final_episodes`` episodes; :attr:`results` then holds what ``summary.json`` reports.
+
+    With ``keep_best`` the sink also keeps, per learner, a copy of the policy of its best curve point
+    (by success with ``success_return``, else by return; the earliest of equal ones), as model selection
+    on the curve's episodes does in deep RL: a late collapse then costs nothing. At the end that policy
+    plays the same ``final_episodes`` (the same generator, so the same starts) for the ``best_greedy_*``
+    results, beside the last policy's ``final_greedy_*``. Its weights go to ``metrics.npz``
+    (``best_policy.<name>``, see :func:`load_best_policy`) with ``best_step`` and ``best_score`` ``[N]``,
+    so a resumed run goes on from them. The choice is noisy (``episodes`` per point) and spends the
+    curve's episodes, which the training step count does not hold.
 
     Args:
         make_env: builds the evaluation copy (R runs, the training task's config).
@@ -108,15 +145,27 @@ class GreedyEvaluation(Sink):
         final_episodes: episodes per run at the end (0: none).
         success_return: an episode whose return reaches this counts as a success (null: not counted).
         max_steps: a bound on the lockstep steps of one evaluation.
+        keep_best: keep the policy of the best curve point and score it at the end too (an agent with
+            ``policy_state`` and ``load_policy_state``: ``agent=pdqn``; needs ``every``).
     """
 
     def __init__(self, make_env: Callable[[], TensorEnv], seed: int, every: int = 0, episodes: int = 50,
-                 final_episodes: int = 1000, success_return: float | None = None, max_steps: int = 1_000_000):
+                 final_episodes: int = 1000, success_return: float | None = None, max_steps: int = 1_000_000,
+                 keep_best: bool = False):
         self.every = integer("evaluate.every", every, ge=0)
         self.episodes = integer("evaluate.episodes", episodes, ge=1)
         self.final_episodes = integer("evaluate.final_episodes", final_episodes, ge=0)
         self.success_return = optional(Number(), "evaluate.success_return", success_return)
         self.max_steps = integer("evaluate.max_steps", max_steps, ge=1)
+        if not isinstance(keep_best, bool):
+            raise ConfigError(f"evaluate.keep_best must be true or false, got {keep_best!r}")
+        if keep_best and not self.every:
+            raise ConfigError("evaluate.keep_best chooses among the curve's points: it needs evaluate.every > 0, "
+                              "got 0")
+        self.keep_best = keep_best
+        self.best_step: np.ndarray | None = None  # [N] the step of each learner's best point (-1: none yet)
+        self.best_score: np.ndarray | None = None  # [N] its score
+        self.best_policy: dict[str, Tensor] | None = None  # [N, ...] its weights
         self.make_env, self.seed = make_env, int(seed)
         self._env: TensorEnv | None = None
         self.curve_steps: list[int] = []
@@ -139,9 +188,29 @@ class GreedyEvaluation(Sink):
             if self.success_return is not None:  # Goal's target is the success rate: show it as the run goes
                 self.curve_success.append(self._success(returns).astype(np.float32))
                 success = f", success {float(np.mean(self.curve_success[-1])):.3f}"
+            if self.keep_best:
+                self._keep_best(exp)
             logging.getLogger("torchparam").info("step %d: greedy return %.3f (mean of %d runs, %d episodes each)%s",
                                                  exp.t, float(np.nanmean(self.curve[-1])), len(self.curve[-1]),
                                                  self.episodes, success)
+
+    def _keep_best(self, exp: Experiment) -> None:
+        """Copy the policy of every learner whose score at the newest curve point beats its best so far."""
+        state = policy_state_of(exp.agent)
+        nets = next(iter(state.values())).shape[0]
+        per_run = self.curve_success[-1] if self.success_return is not None else self.curve[-1]
+        score = np.nan_to_num(np.asarray(per_run, dtype=np.float64).reshape(nets, -1).mean(1), nan=-np.inf)
+        if self.best_policy is None or self.best_score is None or self.best_step is None:
+            self.best_policy, self.best_score = state, np.full(nets, -np.inf)
+            self.best_step = np.full(nets, -1, dtype=np.int64)
+        better = score > self.best_score
+        if better.any():
+            mask = torch.as_tensor(better)
+            for key, value in state.items():
+                kept = self.best_policy[key]
+                kept[mask.to(kept.device)] = value[mask.to(value.device)]
+            self.best_score = np.where(better, score, self.best_score)
+            self.best_step = np.where(better, exp.t, self.best_step)
 
     def _success(self, returns: Tensor) -> np.ndarray:
         """``[R]`` the fraction of each run's episodes whose return reaches ``success_return``."""
@@ -167,6 +236,10 @@ class GreedyEvaluation(Sink):
             raise CheckpointError(f"metrics.npz: eval_greedy_success must be {list(returns.shape)} as "
                                   f"eval_greedy_return, got {list(np.shape(saved))}")
         keep = steps <= upto
+        if self.keep_best and "best_step" in arrays:  # as saved: the resumed run reaches any later best again
+            self.best_step = np.asarray(arrays["best_step"], dtype=np.int64)
+            self.best_score = np.asarray(arrays["best_score"], dtype=np.float64)
+            self.best_policy = load_best_policy(arrays)
         self.curve_steps = [int(s) for s in steps[keep]]
         self.curve = list(returns[:, keep].T)
         if self.success_return is not None:  # a run saved before the curve had successes: NaN for its points
@@ -182,6 +255,9 @@ class GreedyEvaluation(Sink):
                                       "eval_greedy_return": np.stack(self.curve, 1).astype(np.float32)}
         if self.curve_success:
             out["eval_greedy_success"] = np.stack(self.curve_success, 1).astype(np.float32)
+        if self.best_policy is not None and self.best_step is not None and self.best_score is not None:
+            out["best_step"], out["best_score"] = self.best_step.copy(), self.best_score.astype(np.float32)
+            out.update({BEST_PREFIX + key: value.cpu().numpy() for key, value in self.best_policy.items()})
         return out
 
     def on_end(self, exp: Experiment, status: str) -> None:
@@ -198,5 +274,27 @@ class GreedyEvaluation(Sink):
             success = self._success(returns)
             self.results.update(final_greedy_success=float(np.mean(success)),
                                 final_greedy_success_per_run=[float(x) for x in success])
-        if not math.isfinite(self.results["final_greedy_return"]):
-            self.results["final_greedy_return"] = float("nan")
+        if self.best_policy is not None and self.best_step is not None:
+            self._score_best(exp, per_run.shape[0])
+        for key in ("final_greedy_return", "best_greedy_return"):
+            if key in self.results and not math.isfinite(self.results[key]):
+                self.results[key] = float("nan")
+
+    def _score_best(self, exp: Experiment, runs: int) -> None:
+        """``best_greedy_*``: the kept policies on the final episodes' starts, the last policy put back after."""
+        assert self.best_policy is not None and self.best_step is not None
+        agent: Any = exp.agent
+        last = policy_state_of(agent)
+        agent.load_policy_state(self.best_policy)
+        try:
+            returns = self._returns(exp, self.final_episodes)
+        finally:
+            agent.load_policy_state(last)
+        per_run = returns.nanmean(1).cpu().numpy()
+        self.results.update(best_greedy_return=float(np.mean(per_run)),
+                            best_greedy_return_per_run=[float(x) for x in per_run],
+                            best_step_per_run=[int(x) for x in np.repeat(self.best_step, runs // len(self.best_step))])
+        if self.success_return is not None:
+            success = self._success(returns)
+            self.results.update(best_greedy_success=float(np.mean(success)),
+                                best_greedy_success_per_run=[float(x) for x in success])

@@ -175,7 +175,7 @@ class TensorBoard(Sink):
         evaluation = self.artifacts.evaluation
         if evaluation is not None:
             self._write_curve(evaluation)
-            for key in ("final_greedy_return", "final_greedy_success"):
+            for key in ("final_greedy_return", "final_greedy_success", "best_greedy_return", "best_greedy_success"):
                 if key in evaluation.results:
                     self.dashboard.writer.add_scalar(f"eval/{key}", evaluation.results[key], exp.t)
         metric, value = summaries.headline(self.artifacts.summary) if self.artifacts.summary else ("", float("nan"))

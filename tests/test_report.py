@@ -357,3 +357,23 @@ def test_deep_jobs_show_and_rank_by_their_final_greedy_scores(tmp_path):
     assert second["final_greedy_success"] == pytest.approx(0.25)
     md = (tmp_path / "out" / "report.md").read_text()
     assert "| final greedy return | final greedy success |" in md and "| 0.950 ± 0.050 | 0.250 ± 0.250 |" in md
+
+
+def test_kept_best_policies_get_their_own_columns(tmp_path):
+    for name, best in (("a", [0.5, 0.7]), ("b", None)):
+        path = tmp_path / "jobs" / name
+        make_job(path, seed=1 if name == "a" else 7)
+        summary = json.loads((path / "summary.json").read_text())
+        summary.update(final_greedy_return_per_run=[0.2, 0.4])
+        if best is not None:
+            summary.update(best_greedy_return_per_run=best)
+        (path / "summary.json").write_text(json.dumps(summary))
+    (model,) = report.report([tmp_path / "jobs"], tmp_path / "out")["models"]  # two seeds: one population
+    assert "best_greedy_return" not in model  # one job without it: not pooled over part of the runs
+    summary = json.loads((tmp_path / "jobs" / "b" / "summary.json").read_text())
+    summary.update(best_greedy_return_per_run=[0.9, 0.9])
+    (tmp_path / "jobs" / "b" / "summary.json").write_text(json.dumps(summary))
+    (model,) = report.report([tmp_path / "jobs"], tmp_path / "out")["models"]
+    assert model["best_greedy_return"] == pytest.approx(0.75) and model["final_greedy_return"] == pytest.approx(0.3)
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| final greedy return | best greedy return |" in md and "Best greedy: the same episodes" in md

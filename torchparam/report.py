@@ -126,10 +126,10 @@ class Model:
     def mean(self) -> float:
         return mean_sd(self.means.per_run)[0]
 
-    def greedy(self, key: str) -> np.ndarray | None:
-        """The pooled per-run ``final_greedy_*`` of summary.json (``key``: return or success); None unless every
-        job has them."""
-        values = [job.summary.get(f"final_greedy_{key}_per_run") for job in self.jobs]
+    def greedy(self, key: str, policy: str = "final") -> np.ndarray | None:
+        """The pooled per-run ``final_greedy_*`` of summary.json (``key``: return or success; ``policy="best"``:
+        ``best_greedy_*``, the kept policies of ``evaluate.keep_best``); None unless every job has them."""
+        values = [job.summary.get(f"{policy}_greedy_{key}_per_run") for job in self.jobs]
         if not values or any(v is None for v in values):
             return None
         return np.concatenate([np.asarray(v, dtype=np.float64) for v in values])
@@ -149,10 +149,11 @@ class Model:
             "jobs": [job.name for job in self.jobs], "seeds": [job.config.get("seed") for job in self.jobs],
             "mean": mean, "sd_over_runs": sd, "phases": [],
         }
-        for key in ("return", "success"):
-            greedy = self.greedy(key)
-            if greedy is not None:
-                out[f"final_greedy_{key}"], out[f"final_greedy_{key}_sd_over_runs"] = mean_sd(greedy)
+        for policy in ("final", "best"):
+            for key in ("return", "success"):
+                greedy = self.greedy(key, policy)
+                if greedy is not None:
+                    out[f"{policy}_greedy_{key}"], out[f"{policy}_greedy_{key}_sd_over_runs"] = mean_sd(greedy)
         if self.optimal_action is not None and self.optimal_param is not None:
             out["phases"] = phase_rows(self.means, self.bounds, self.optimal_action, self.optimal_param)
         return out
@@ -576,19 +577,21 @@ def markdown(stats: list[dict[str, Any]], failed: list[Job], notes: list[str], s
         phase_lists = [[_phase_name(p) for p in s["phases"]] for s in rows]
         same_phases = all(p == phase_lists[0] for p in phase_lists) and bool(phase_lists[0])
         header = ["model", "runs", "jobs", f"mean {metric}"]
-        greedy = [key for key in ("return", "success") if any(f"final_greedy_{key}" in s for s in rows)]
-        header += [f"final greedy {key}" for key in greedy]
+        greedy = [f"{policy}_greedy_{key}" for policy in ("final", "best") for key in ("return", "success")
+                  if any(f"{policy}_greedy_{key}" in s for s in rows)]
+        header += [key.replace("_", " ") for key in greedy]
         if greedy:
             lines += ["Final greedy: the greedy episodes each run played at the end (summary.json), mean ± sd "
-                      "over runs; `--sort mean` ranks by the final greedy return where every job has one.", ""]
+                      "over runs; `--sort mean` ranks by the final greedy return where every job has one."
+                      + (" Best greedy: the same episodes played by each run's policy at its best curve point "
+                         "(evaluate.keep_best)." if any(k.startswith("best") for k in greedy) else ""), ""]
         if same_phases:
             header += phase_lists[0]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for s in rows:
             row = [s["label"].replace("|", "\\|"), str(s["runs"]), str(len(s["jobs"])),
                    _cell(s["mean"], s["sd_over_runs"])]
-            row += [_cell(s.get(f"final_greedy_{key}", math.nan), s.get(f"final_greedy_{key}_sd_over_runs", math.nan))
-                    for key in greedy]
+            row += [_cell(s.get(key, math.nan), s.get(f"{key}_sd_over_runs", math.nan)) for key in greedy]
             if same_phases:
                 row += [_cell(p["mean"], p["sd_over_runs"]) for p in s["phases"]]
             lines.append("| " + " | ".join(row) + " |")

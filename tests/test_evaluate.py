@@ -207,6 +207,7 @@ def test_keep_best_keeps_each_learners_earliest_best_point_and_scores_it_at_the_
     assert exp.agent.w.tolist() == [0, 0]  # the last policy is put back (the checkpoint saves it after)
     saved = ev.arrays()
     assert saved["best_step"].tolist() == [10, 20] and saved["best_policy.w"].tolist() == [1, 1]
+    assert saved["best_score"].dtype == np.float64  # kept exactly: a resume's ties compare as the first run's did
     # a resume goes on from the saved best: a later, better point still wins, a worse one does not
     again = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, success_return=1.0, keep_best=True)
     again.load(saved, upto=50, runs=2)

@@ -256,7 +256,8 @@ class GreedyEvaluation(Sink):
         if self.curve_success:
             out["eval_greedy_success"] = np.stack(self.curve_success, 1).astype(np.float32)
         if self.best_policy is not None and self.best_step is not None and self.best_score is not None:
-            out["best_step"], out["best_score"] = self.best_step.copy(), self.best_score.astype(np.float32)
+            # best_score in float64: a resumed run compares its new points with exactly the score it kept
+            out["best_step"], out["best_score"] = self.best_step.copy(), self.best_score.copy()
             out.update({BEST_PREFIX + key: value.cpu().numpy() for key, value in self.best_policy.items()})
         return out
 

@@ -456,6 +456,8 @@ def test_target_noise_schedule_needs_a_length():
     space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
     with pytest.raises(ConfigError, match="target_noise_updates: expected a positive number .*, got 0"):
         PDQNLearner(1, 2, space, target_noise=0.2, target_noise_final=0.05)
+    with pytest.raises(ConfigError, match=r"starts from target_noise, which is 0; expected null .*got 0.05"):
+        PDQNLearner(1, 2, space, target_noise=0.0, target_noise_final=0.05, target_noise_updates=10)
     with pytest.raises(ConfigError, match="target_noise_final must be .*, got -0.1"):
         PDQNLearner(1, 2, space, target_noise=0.2, target_noise_final=-0.1, target_noise_updates=10)
 

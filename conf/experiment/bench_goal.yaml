@@ -7,7 +7,7 @@
 # plays 1000 greedy episodes (final_greedy_success: the fraction that score). docs/BENCHMARKS.md. MP-DQN's
 # published protocol (hand-crafted starting actor, its own exploration, its actor learning rate, no search,
 # no smoothing, uniform replay):
-#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0 agent.target_noise=0 agent.prioritized=false
+#   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0 agent.target_noise=0 agent.target_noise_final=null agent.prioritized=false
 #   python -m torchparam.run experiment=bench_goal runs=3 seed=0
 defaults:
   - override /env: gym
@@ -37,6 +37,9 @@ agent:
                      # tuning seeds 1000, 0, 4000, 75,000 steps, success 0.730, 0.675, 0.631 against 0.645, 0.369,
                      # 0.536; ten held-out runs (seeds 6000-9000), 300,000 steps, 0.741 +- 0.076, no decay
                      # (docs/BENCHMARKS.md)
+  target_noise_final: 0.05       # and narrowed to 0.05 over the first 200,000 updates (one a step after the
+  target_noise_updates: 200000   # first 128): held-out seeds 14000, 15000, 300,000 steps, six runs 0.776 +- 0.030
+                                 # against 0.741 +- 0.076 for the ten without (docs/BENCHMARKS.md)
   prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
                      # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)
   tau_q: 0.1

@@ -214,6 +214,9 @@ class PDQNLearner(nn.Module):
         if self.target_noise_final is not None and self.target_noise_updates < 1:
             raise ConfigError("target_noise_updates: expected a positive number of updates with target_noise_final "
                               f"set (target_noise_final={self.target_noise_final}), got {self.target_noise_updates}")
+        if self.target_noise == 0 and self.target_noise_final:  # `agent.target_noise=0` on a preset with a schedule
+            raise ConfigError(f"target_noise_final: the schedule starts from target_noise, which is 0; expected null "
+                              f"for no smoothing (agent.target_noise_final=null), got {self.target_noise_final}")
         self.value_bounds = None if value_bounds is None else interval("value_bounds", value_bounds)
         self.inverting_gradients, self.multipass = bool(inverting_gradients), bool(multipass)
         if not isinstance(twin_q, bool):

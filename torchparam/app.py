@@ -22,7 +22,7 @@ from torchparam.allocator import keep_freed_memory
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
 from torchparam.config import build, check_run_config, to_container
 from torchparam.errors import CheckpointError, OutputError
-from torchparam.evaluate import BEST_PREFIX, GreedyEvaluation, policy_state_of
+from torchparam.evaluate import GreedyEvaluation, is_saved_key, policy_state_of
 from torchparam.experiment import CompiledStepper, EagerStepper, Experiment, Sink, stat_name
 from torchparam.guard import FiniteGuard
 from torchparam.hparams import run_hparams
@@ -228,9 +228,7 @@ def make_evaluation(cfg: DictConfig, exp: Experiment, metrics: Path | None) -> G
     if metrics is not None and metrics.is_file():
         with np.load(metrics) as saved:
             if "eval_step" in saved:
-                evaluation.load({k: saved[k] for k in saved.files
-                                 if k in ("eval_step", "eval_greedy_return", "eval_greedy_success", "best_step",
-                                          "best_score") or k.startswith(BEST_PREFIX)}, exp.t, runs=runs)
+                evaluation.load({k: saved[k] for k in saved.files if is_saved_key(k)}, exp.t, runs=runs)
     return evaluation
 
 

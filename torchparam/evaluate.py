@@ -93,6 +93,13 @@ def evaluate_greedy(agent: Any, env: TensorEnv, episodes: int, generator: torch.
 
 
 BEST_PREFIX = "best_policy."
+#: the arrays of metrics.npz that a resumed GreedyEvaluation reads back (with every ``BEST_PREFIX`` one)
+SAVED_KEYS = ("eval_step", "eval_greedy_return", "eval_greedy_success", "best_step", "best_score")
+
+
+def is_saved_key(key: str) -> bool:
+    """Whether ``key`` of metrics.npz belongs to the greedy evaluation (its curve and kept best policy)."""
+    return key in SAVED_KEYS or key.startswith(BEST_PREFIX)
 
 
 def policy_state_of(agent: Any) -> dict[str, Tensor]:
@@ -265,21 +272,25 @@ class GreedyEvaluation(Sink):
         self.results = {"env_steps": exp.t}
         if status != "ok" or not self.final_episodes:
             return
-        returns = self._returns(exp, self.final_episodes)
-        per_run = returns.nanmean(1).cpu().numpy()
-        self.results.update(final_greedy_return=float(np.mean(per_run)),
-                            final_greedy_return_sd_over_runs=float(np.std(per_run)),
-                            final_greedy_return_per_run=[float(x) for x in per_run],
+        per_run = self._score(exp, "final")
+        self.results.update(final_greedy_return_sd_over_runs=float(np.std(per_run)),
                             final_greedy_episodes=self.final_episodes)
-        if self.success_return is not None:
-            success = self._success(returns)
-            self.results.update(final_greedy_success=float(np.mean(success)),
-                                final_greedy_success_per_run=[float(x) for x in success])
         if self.best_policy is not None and self.best_step is not None:
             self._score_best(exp, per_run.shape[0])
-        for key in ("final_greedy_return", "best_greedy_return"):
-            if key in self.results and not math.isfinite(self.results[key]):
-                self.results[key] = float("nan")
+
+    def _score(self, exp: Experiment, policy: str) -> np.ndarray:
+        """``{policy}_greedy_return`` (NaN, not inf, when no episode ended), its ``_per_run`` and with
+        ``success_return`` the success, of the agent's policy now on the final episodes; returns ``[R]``."""
+        returns = self._returns(exp, self.final_episodes)
+        per_run = returns.nanmean(1).cpu().numpy()
+        mean = float(np.mean(per_run))
+        self.results.update({f"{policy}_greedy_return": mean if math.isfinite(mean) else float("nan"),
+                             f"{policy}_greedy_return_per_run": [float(x) for x in per_run]})
+        if self.success_return is not None:
+            success = self._success(returns)
+            self.results.update({f"{policy}_greedy_success": float(np.mean(success)),
+                                 f"{policy}_greedy_success_per_run": [float(x) for x in success]})
+        return per_run
 
     def _score_best(self, exp: Experiment, runs: int) -> None:
         """``best_greedy_*``: the kept policies on the final episodes' starts, the last policy put back after."""
@@ -288,14 +299,7 @@ class GreedyEvaluation(Sink):
         last = policy_state_of(agent)
         agent.load_policy_state(self.best_policy)
         try:
-            returns = self._returns(exp, self.final_episodes)
+            self._score(exp, "best")
         finally:
             agent.load_policy_state(last)
-        per_run = returns.nanmean(1).cpu().numpy()
-        self.results.update(best_greedy_return=float(np.mean(per_run)),
-                            best_greedy_return_per_run=[float(x) for x in per_run],
-                            best_step_per_run=[int(x) for x in np.repeat(self.best_step, runs // len(self.best_step))])
-        if self.success_return is not None:
-            success = self._success(returns)
-            self.results.update(best_greedy_success=float(np.mean(success)),
-                                best_greedy_success_per_run=[float(x) for x in success])
+        self.results["best_step_per_run"] = [int(x) for x in np.repeat(self.best_step, runs // len(self.best_step))]

@@ -112,6 +112,19 @@ def test_candidates_equal_forward_on_every_state_candidate_pair(sizes, hidden, a
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("block", [1, 2 * 3 * 6 * 16, 2 * 3 * 6 * 16 * 3 + 1])
+def test_candidates_in_blocks_of_states_equal_one_block(block):
+    """Blocks of one state, of one state's activations exactly, and of three states (4 = 3 + 1: a short
+    last block) give the values of one block over all states."""
+    gen = torch.Generator().manual_seed(6)
+    q = MultiPassQ(2, 5, [1, 2, 1], hidden=(16, 8), generator=gen)
+    _randomize(q, gen)
+    obs, params = torch.randn(2, 4, 5, generator=gen), torch.randn(2, 4, 6, 4, generator=gen)
+    whole = q.candidates(obs, params)
+    q.CANDIDATE_BLOCK = block
+    torch.testing.assert_close(q.candidates(obs, params), whole, rtol=1e-6, atol=1e-6)
+
+
 def test_multipass_chosen_equals_the_gathered_pass():
     q = _q()
     gen = torch.Generator().manual_seed(2)

@@ -38,7 +38,7 @@ agent:
                      # 0.536; ten held-out runs (seeds 6000-9000), 300,000 steps, 0.741 +- 0.076, no decay
                      # (docs/BENCHMARKS.md)
   target_noise_final: 0.05       # and narrowed to 0.05 over the first 200,000 updates (one a step after the
-  target_noise_updates: 200000   # first 128): held-out seeds 14000, 15000, 300,000 steps, six runs 0.776 +- 0.030
+  target_noise_updates: 200000   # first 128): ten held-out runs (seeds 14000-19000), 300,000 steps, 0.773 +- 0.049
                                  # against 0.741 +- 0.076 for the ten without (docs/BENCHMARKS.md)
   prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
                      # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)

@@ -169,6 +169,11 @@ class MultiPassQ(nn.Module):
         h = self._trunk(self._first(obs, params * self.pass_mask[action]))
         return self.out(h).gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
+    #: activations per block of :meth:`candidates` (``R K b C H`` elements): a block of 8 MB stays in the
+    #: cache between the first layer, the activation and the output, where Goal's whole search (20 MB at
+    #: R = 3) went to memory three times (R = 3: 5.4 -> 2.9 ms, R = 10: 17.7 -> 8.0; docs/PERFORMANCE.md)
+    CANDIDATE_BLOCK = 1 << 21
+
     @torch.no_grad()
     def candidates(self, obs: Tensor, params: Tensor) -> Tensor:
         """``[R, B, C, K]``: Q(s_b, k, x_k) of C parameter vectors per state, without gradients.
@@ -177,9 +182,20 @@ class MultiPassQ(nn.Module):
         candidate) pair, up to rounding, at a fraction of its cost when C is large (an actor's search
         among draws). The state's part of the first layer is computed once per state, not once per
         candidate and pass, and each pass adds only its own parameters' rows. The passes are laid out
-        ``[R, K, B C, H]``, so that the output layer is one row-vector product per run and pass: on a CPU
-        the skinny ``[N, H] @ [H, K]`` product of :meth:`forward` is several times slower.
+        ``[R, K, b C, H]``, so that the output layer is one row-vector product per run and pass: on a CPU
+        the skinny ``[N, H] @ [H, K]`` product of :meth:`forward` is several times slower. The states go
+        in blocks of about :attr:`CANDIDATE_BLOCK` activations, each block's kept in the cache.
         """
+        runs, batch, count, _ = params.shape
+        per_state = runs * self.num_actions * count * self.state_in.weight.shape[-1]
+        step = max(1, self.CANDIDATE_BLOCK // per_state)
+        if step >= batch:
+            return self._candidate_block(obs, params)
+        return torch.cat([self._candidate_block(obs[:, i:i + step], params[:, i:i + step])
+                          for i in range(0, batch, step)], dim=1)
+
+    def _candidate_block(self, obs: Tensor, params: Tensor) -> Tensor:
+        """:meth:`candidates` of one block of states."""
         runs, batch, count, _ = params.shape
         bias = self.state_in.bias
         assert bias is not None  # the state block carries the layer's bias

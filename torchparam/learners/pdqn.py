@@ -457,9 +457,10 @@ class PDQNLearner(nn.Module):
             noise = torch.randn(next_x.shape, generator=generator, device=next_x.device, dtype=next_x.dtype)
             noise = (width * noise).clamp(-self.target_noise_clip, self.target_noise_clip)
             next_x = torch.minimum(torch.maximum(next_x + noise, self.param_low), self.param_high)
-        q = self.q_values(self.q_target, next_obs, next_x)
+        # the no-gradient layout of the search (one candidate per state): about half forward's time on a CPU
+        q = self.candidate_values(self.q_target, next_obs, next_x.unsqueeze(2)).squeeze(2)
         if self.q2_target is not None:
-            q = torch.minimum(q, self.q_values(self.q2_target, next_obs, next_x))
+            q = torch.minimum(q, self.candidate_values(self.q2_target, next_obs, next_x.unsqueeze(2)).squeeze(2))
         value = q.amax(-1)
         if self.value_bounds is not None:
             value = value.clamp(*self.value_bounds)

@@ -457,11 +457,12 @@ class PDQNLearner(nn.Module):
             noise = torch.randn(next_x.shape, generator=generator, device=next_x.device, dtype=next_x.dtype)
             noise = (width * noise).clamp(-self.target_noise_clip, self.target_noise_clip)
             next_x = torch.minimum(torch.maximum(next_x + noise, self.param_low), self.param_high)
-        # the no-gradient layout of the search (one candidate per state): about half forward's time on a CPU
-        q = self.candidate_values(self.q_target, next_obs, next_x.unsqueeze(2)).squeeze(2)
+        # the no-gradient layout of the search, one candidate per state: about half forward's time on a CPU
+        one = next_x.unsqueeze(2)
+        q = self.candidate_values(self.q_target, next_obs, one)
         if self.q2_target is not None:
-            q = torch.minimum(q, self.candidate_values(self.q2_target, next_obs, next_x.unsqueeze(2)).squeeze(2))
-        value = q.amax(-1)
+            q = torch.minimum(q, self.candidate_values(self.q2_target, next_obs, one))
+        value = q.squeeze(2).amax(-1)
         if self.value_bounds is not None:
             value = value.clamp(*self.value_bounds)
         return value

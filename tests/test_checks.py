@@ -149,7 +149,8 @@ def _space():
 #: Each class with a builder and its state buffers (float [R] buffers that are not hyper-parameters).
 MODULES = {
     FixedExplorer: (lambda: FixedExplorer(R, K, 1), set()),
-    MetaExplorer: (lambda: MetaExplorer(R, K, 1), {"r_short", "r_long", "m", "perturbation", "noise_age"}),
+    MetaExplorer: (lambda: MetaExplorer(R, K, 1), {"r_short", "r_long", "m", "perturbation", "noise_age",
+                                                     "episode_return"}),
     MetaStateExplorer: (lambda: MetaStateExplorer(R, K, 1, states=4), set()),
     KalmanExplorer: (lambda: KalmanExplorer(R, K, 1, states=2), set()),
     EpsilonExplorer: (lambda: EpsilonExplorer(R, K, 1), {"epsilon"}),

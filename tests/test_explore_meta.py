@@ -138,6 +138,58 @@ def test_meta_batched_runs_equal_a_loop_of_single_runs():
         assert torch.equal(exp.logits[i:i + 1], one.logits) and torch.equal(exp.sigma[i:i + 1], one.sigma)
 
 
+def feed_step(ex, rewards, done):
+    """Observe one reward per run with the given episode ends (terminated where ``done``)."""
+    r = torch.as_tensor(rewards, dtype=torch.float32)
+    runs = r.shape[0]
+    obs, no = torch.ones(runs, 1), torch.zeros(runs, dtype=torch.bool)
+    action = ParamAction(torch.zeros(runs, dtype=torch.long), torch.zeros(runs, 1))
+    ex.observe(Transition(obs, action, r, obs, torch.as_tensor(done), no))
+
+
+def test_meta_episode_signal_reads_each_return_once_at_the_episode_end():
+    # run 0 reads episodes, run 1 every step; the episodes of run 0: 1 + 2 + (-1) = 2 (terminated), then 4 + 2 = 6
+    ex = MetaExplorer(2, 3, 1, reading="direct", tau1=2.0, tau2=4.0, mu=0.5, signal="episode")
+    ex.episodic[1] = False
+    steps = [([1.0, 1.0], [False, False]), ([2.0, 2.0], [False, False]), ([-1.0, -1.0], [True, False]),
+             ([4.0, 0.5], [False, True]), ([2.0, 0.0], [False, False])]
+    for t, (r, done) in enumerate(steps[:2]):
+        feed_step(ex, r, done)
+        assert ex.m[0].item() == 0.0 and ex.r_short[0].item() == 0.0  # nothing read before the end
+        assert ex.episode_return[0].item() == sum(s[0][0] for s in steps[:t + 1])
+    feed_step(ex, *steps[2])
+    # the return 2 read once: r_bar = 2/2 = 1, r_bbar = 1/4, m = 0.5 (1 - 1/4) = 0.375
+    assert (ex.r_short[0].item(), ex.r_long[0].item(), ex.m[0].item()) == (1.0, 0.25, 0.375)
+    assert ex.episode_return[0].item() == 0.0  # the next episode starts from 0
+    # run 1 read every step: rewards 1, 2, -1 as in the step reading (a truncation is an end too, below)
+    step = make(reading="direct")
+    for r in (1.0, 2.0, -1.0):
+        feed(step, [r])
+    assert torch.equal(ex.m[1:], step.m) and torch.equal(ex.r_long[1:], step.r_long)
+    feed_step(ex, *steps[3])
+    feed_step(ex, *steps[4])
+    assert (ex.r_short[0].item(), ex.m[0].item(), ex.episode_return[0].item()) == (1.0, 0.375, 6.0)
+    assert ex.episode_return[1].item() == 0.0  # a step-reading run keeps no return
+
+
+def test_meta_episode_signal_counts_a_truncation_as_an_end():
+    ex = MetaExplorer(1, 3, 1, reading="direct", tau1=2.0, tau2=4.0, mu=0.5, signal="episode")
+    obs, no, yes = torch.ones(1, 1), torch.tensor([False]), torch.tensor([True])
+    action = ParamAction(torch.zeros(1, dtype=torch.long), torch.zeros(1, 1))
+    ex.observe(Transition(obs, action, torch.tensor([3.0]), obs, no, no))
+    ex.observe(Transition(obs, action, torch.tensor([1.0]), obs, no, yes))
+    assert (ex.r_short.item(), ex.episode_return.item()) == (2.0, 0.0)  # the return 4 read: 4 / 2
+
+
+def test_meta_checkpoint_without_the_signal_buffers_loads_as_the_step_reading():
+    old = MetaExplorer(2, 6, 1)
+    feed(old, [1.0, 2.0])
+    state = {k: v for k, v in old.state_dict().items() if k not in ("episodic", "episode_return")}
+    new = MetaExplorer(2, 6, 1, signal="episode")
+    new.load_state_dict(state)
+    assert not bool(new.episodic.any()) and torch.equal(new.m, old.m)
+
+
 def test_meta_state_lives_in_buffers_and_moves_with_to():
     ex = MetaExplorer(2, 6, 1, noise=0.5)
     names = set(ex.state_dict())
@@ -198,6 +250,7 @@ def test_meta_without_noise_draws_nothing():
     ("g", float("nan"), "explorer.g"), ("sigma_zero", 25.0, "explorer.sigma_zero"), ("noise", -1.0, "explorer.noise"),
     ("noise_hold", 0, "explorer.noise_hold"), ("reading", "both", "explorer.reading"),
     ("long_average", "rr", "explorer.long_average"), ("clamp", float("nan"), "explorer.clamp"),
+    ("signal", "episodes", "explorer.signal"),
 ])
 def test_meta_bad_values_name_the_key(key, value, match):
     with pytest.raises(ValueError, match=match):
@@ -210,4 +263,7 @@ def test_meta_config_builds_an_explorer_that_reads_integrated_rewards():
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("config", overrides=["explorer=meta"])
     ex = build(cfg.explorer, runs=2, num_actions=6, num_params=1)
-    assert isinstance(ex, MetaExplorer) and bool(ex.integrated.all())
+    assert isinstance(ex, MetaExplorer) and bool(ex.integrated.all()) and not bool(ex.episodic.any())
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("config", overrides=["explorer=meta", "explorer.signal=episode"])
+    assert bool(build(cfg.explorer, runs=2, num_actions=6, num_params=1).episodic.all())

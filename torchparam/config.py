@@ -216,6 +216,7 @@ class MetaExplorerConfig:
     long_average: str = "r_bar"  # the long average filters r_bar (eq. 5) or r (the code's second variant)
     noise: float = 0.0  # > 0: Schweighofer-Doya perturbation of m, standard deviation (beyond the paper)
     noise_hold: int = 100  # decisions each perturbation is held
+    signal: str = "step"  # step (every reward, the paper) or episode (each episode's return; beyond the paper)
     clamp: float | None = 700.0
 
 

@@ -12,6 +12,8 @@
 # 7.6 +- 1.2, about 9.1-9.7 over the last 200 steps of each phase. The best direct reading
 # (the paper's eq. 6, m = mu (r_bar - r_bbar): tau1 1, tau2 400, mu 1, b0 10, g 100, sigma_zero 19,
 # long_average r) also passes but holds less: 7.3 +- 1.2 over 40 seeds.
+# signal=episode (beyond the paper) reads each episode's return at its end instead of every reward:
+# tau1 and tau2 then count episodes, for tasks like Goal whose rewards come at the end.
 # Defaults and what each key means: MetaExplorerConfig in torchparam/config.py (the one place they are
 # written); `python -m torchparam.run explorer=meta --cfg job` prints them composed.
 defaults:

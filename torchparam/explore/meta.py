@@ -29,6 +29,7 @@ from torchparam.spaces import ParamActionSpace
 
 READINGS = ("integrated", "direct")
 LONG_AVERAGES = ("r_bar", "r")
+SIGNALS = ("step", "episode")
 
 #: The per-run hyper-parameters the meta explorers share: the averages' time constants, the meta
 #: learning rate, F (b0, slope) and G (g, sigma_max, sigma_zero).
@@ -111,6 +112,7 @@ class MetaExplorer(ExplorationModule):
             code's second variant).
         noise: standard deviation of the Schweighofer-Doya perturbation (>= 0; 0 disables it).
         noise_hold: decisions each perturbation is held (a positive integer).
+        signal: ``"step"`` (every reward, the paper) or ``"episode"`` (each episode's return, above).
         clamp: upper bound on ``beta * Q`` (the authors' code uses 700); ``None`` disables it.
 
     Raises:
@@ -143,6 +145,8 @@ class MetaExplorer(ExplorationModule):
     noise_hold: Tensor
     integrated: Tensor
     filter_r: Tensor
+    episodic: Tensor
+    episode_return: Tensor
     r_short: Tensor
     r_long: Tensor
     m: Tensor
@@ -154,20 +158,28 @@ class MetaExplorer(ExplorationModule):
                  tau1: float = 3.0, tau2: float = 10.0, mu: float = 0.2, b0: float = 5.0,
                  slope: float = 1.0, g: float = 3.0, sigma_max: float = 20.0, sigma_zero: float = 19.8,
                  long_average: str = "r_bar", noise: float = 0.0, noise_hold: int = 100,
-                 clamp: float | None = LOGIT_CLAMP):
+                 signal: str = "step", clamp: float | None = LOGIT_CLAMP):
         super().__init__()
         check_readings(reading, long_average)
+        Choice(SIGNALS)("explorer.signal", signal)
         self.clamp = check_clamp(clamp)
         register_hparams(self, runs, "explorer", tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g,
                          sigma_max=sigma_max, sigma_zero=sigma_zero, noise=noise, noise_hold=noise_hold)
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
-        for name in ("r_short", "r_long", "m", "perturbation"):
+        self.register_buffer("episodic", torch.full((runs,), signal == "episode"))
+        for name in ("r_short", "r_long", "m", "perturbation", "episode_return"):
             self.register_buffer(name, torch.zeros(runs))
         self.register_buffer("noise_age", self.noise_hold.clone())  # draw at the first act
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))
         self.num_actions, self.num_params = num_actions, num_params
         self.check_hparams()
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Checkpoints from before ``signal`` lack its two buffers: they read every step, with no return kept."""
+        for name in ("episodic", "episode_return"):
+            state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def check_hparams(self) -> None:
         """Every hyper-parameter in range, run by run, and ``sigma_zero`` in ``(0, sigma_max]``."""
@@ -224,8 +236,19 @@ class MetaExplorer(ExplorationModule):
         integrated = True if derived(self, "all_integrated", lambda i: bool(i.all()), self.integrated) \
             else self.integrated
         gain = torch.where(self.noise > 0, self.perturbation, torch.ones_like(self.m)) if self.noisy else None
-        self.r_short, self.r_long, self.m = meta_update(r, self.r_short, self.r_long, self.m, self.tau1, self.tau2,
-                                                        self.mu, filter_r=filter_r, integrated=integrated, gain=gain)
+        episodic = derived(self, "any_episodic", lambda e: bool(e.any()), self.episodic)
+        if episodic:  # read the return of the episodes that end here; the other runs keep their averages
+            total = self.episode_return + r
+            done = transition.terminated | transition.truncated
+            r = torch.where(self.episodic, total, r)
+            reads = done | ~self.episodic
+            self.episode_return = torch.where(self.episodic & ~done, total, torch.zeros_like(total))
+        r_short, r_long, m = meta_update(r, self.r_short, self.r_long, self.m, self.tau1, self.tau2,
+                                         self.mu, filter_r=filter_r, integrated=integrated, gain=gain)
+        if episodic:
+            r_short, r_long, m = (torch.where(reads, new, old) for new, old in
+                                  ((r_short, self.r_short), (r_long, self.r_long), (m, self.m)))
+        self.r_short, self.r_long, self.m = r_short, r_long, m
         self.steps.add_(1)
 
     def stats(self) -> dict[str, Tensor]:

@@ -252,37 +252,35 @@ def measure_reference(steps: int, device: str = "cpu", seed: int = 0) -> dict:
     return {"agent_steps_per_s": steps / wall, "wall_s": wall}
 
 
-#: the deep rows' learners: the presets' (conf/experiment/bench_*.yaml): MP-DQN's sizes, Goal's actor search
-DEEP_TASKS: dict[str, dict[str, Any]] = {
-    "goal": dict(obs_dim=17, sizes=[2, 1, 1], hidden=256, replay=20_000, actor_search=16),
-    "platform": dict(obs_dim=9, sizes=[1, 1, 1], hidden=128, replay=10_000, actor_search=0)}
+#: the deep rows: the learners of ``experiment=bench_goal`` and ``experiment=bench_platform``
+DEEP_TASKS = ("goal", "platform")
 
 
 def measure_deep(task: str, runs: int, updates: int, device: str = "cpu", seed: int = 0) -> dict:
-    """Milliseconds per minibatch update of the multi-pass P-DQN learner (batch 128), R runs on the run axis.
+    """Milliseconds per minibatch update of the learner of ``experiment=bench_<task>``, R runs on the run axis.
 
-    The replay holds 500 random transitions; 20 updates warm up, then ``updates`` are timed. As in the
-    app, freed memory stays in the heap (:mod:`torchparam.allocator`).
+    The learner is the preset's as the app builds it (its sizes, actor search, target smoothing and
+    replay, prioritized on Goal), so the row times what a preset training updates. Its replay holds
+    500 random transitions; 20 updates warm up, then ``updates`` are timed. As in the app, freed
+    memory stays in the heap (:mod:`torchparam.allocator`).
     """
     import torch
 
     from torchparam.allocator import keep_freed_memory
-    from torchparam.learners import Experience, PDQNLearner
-    from torchparam.spaces import ParamActionSpace
+    from torchparam.learners import Experience
 
     keep_freed_memory()
-    spec = DEEP_TASKS[task]
-    k, p = len(spec["sizes"]), max(spec["sizes"])
-    space = ParamActionSpace(torch.full((k, p), -1.0), torch.ones(k, p))
+    learner = build(None, runs, updates, device, "mean", torch.get_num_threads(), preset=f"bench_{task}").agent.learner
     gen = torch.Generator().manual_seed(seed)
-    learner = PDQNLearner(runs, spec["obs_dim"], space, param_sizes=spec["sizes"], hidden=(spec["hidden"],),
-                          actor_hidden=(spec["hidden"],), replay_capacity=spec["replay"], learning_starts=128,
-                          actor_search=spec["actor_search"], generator=gen).to(device)
-    s, no = spec["obs_dim"], torch.zeros(runs, dtype=torch.bool, device=device)
+    s, k, p = learner.obs_dim, learner.space.num_actions, learner.space.num_params
+    no = torch.zeros(runs, dtype=torch.bool, device=device)
+
+    def rand(*shape: int):
+        return torch.rand(*shape, generator=gen).to(device)
+
     for _ in range(500):
-        learner.observe(Experience(torch.rand(runs, s, device=device), torch.randint(0, k, (runs,), device=device),
-                                   torch.rand(runs, p, device=device) * 2 - 1, torch.rand(runs, device=device),
-                                   torch.rand(runs, s, device=device), no, no))
+        learner.observe(Experience(rand(runs, s), torch.randint(0, k, (runs,), generator=gen).to(device),
+                                   rand(runs, p) * 2 - 1, rand(runs), rand(runs, s), no, no))
     draws = torch.Generator(device=device).manual_seed(seed)
     for _ in range(20):
         learner.update(draws)

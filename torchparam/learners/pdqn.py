@@ -177,7 +177,7 @@ class PDQNLearner(nn.Module):
         self.shared = shared
         #: how many sets of weights: R independent learners, or one fed by R environment copies
         self.nets = 1 if shared else runs
-        integer("obs_dim", obs_dim, ge=1)
+        self.obs_dim = integer("obs_dim", obs_dim, ge=1)
         if not isinstance(space, ParamActionSpace) or space.grid is not None:
             raise ConfigError(f"PDQNLearner needs a continuous ParamActionSpace (no grid), got {space!r}")
         k, p = space.num_actions, space.num_params

@@ -16,13 +16,14 @@ CONF = str(Path(__file__).resolve().parents[1] / "conf")
 ONE = torch.ones(1, 1)
 
 
-def feed(ex, rewards):
-    """Observe one reward per run (a [R] tensor or a list for R = 1)."""
+def feed(ex, rewards, terminated=None, truncated=None):
+    """Observe one reward per run (a [R] tensor or a list for R = 1), with episode ends where given."""
     r = torch.as_tensor(rewards, dtype=torch.float32).reshape(-1)
     runs = r.shape[0]
     obs, no = torch.ones(runs, 1), torch.zeros(runs, dtype=torch.bool)
     action = ParamAction(torch.zeros(runs, dtype=torch.long), torch.zeros(runs, 1))
-    ex.observe(Transition(obs, action, r, obs, no, no))
+    ends = [no if e is None else torch.as_tensor(e) for e in (terminated, truncated)]
+    ex.observe(Transition(obs, action, r, obs, *ends))
 
 
 def code_g(m, g):
@@ -138,15 +139,6 @@ def test_meta_batched_runs_equal_a_loop_of_single_runs():
         assert torch.equal(exp.logits[i:i + 1], one.logits) and torch.equal(exp.sigma[i:i + 1], one.sigma)
 
 
-def feed_step(ex, rewards, done):
-    """Observe one reward per run with the given episode ends (terminated where ``done``)."""
-    r = torch.as_tensor(rewards, dtype=torch.float32)
-    runs = r.shape[0]
-    obs, no = torch.ones(runs, 1), torch.zeros(runs, dtype=torch.bool)
-    action = ParamAction(torch.zeros(runs, dtype=torch.long), torch.zeros(runs, 1))
-    ex.observe(Transition(obs, action, r, obs, torch.as_tensor(done), no))
-
-
 def test_meta_episode_signal_reads_each_return_once_at_the_episode_end():
     # run 0 reads episodes, run 1 every step; the episodes of run 0: 1 + 2 + (-1) = 2 (terminated), then 4 + 2 = 6
     ex = MetaExplorer(2, 3, 1, reading="direct", tau1=2.0, tau2=4.0, mu=0.5, signal="episode")
@@ -154,10 +146,10 @@ def test_meta_episode_signal_reads_each_return_once_at_the_episode_end():
     steps = [([1.0, 1.0], [False, False]), ([2.0, 2.0], [False, False]), ([-1.0, -1.0], [True, False]),
              ([4.0, 0.5], [False, True]), ([2.0, 0.0], [False, False])]
     for t, (r, done) in enumerate(steps[:2]):
-        feed_step(ex, r, done)
+        feed(ex, r, done)
         assert ex.m[0].item() == 0.0 and ex.r_short[0].item() == 0.0  # nothing read before the end
         assert ex.episode_return[0].item() == sum(s[0][0] for s in steps[:t + 1])
-    feed_step(ex, *steps[2])
+    feed(ex, *steps[2])
     # the return 2 read once: r_bar = 2/2 = 1, r_bbar = 1/4, m = 0.5 (1 - 1/4) = 0.375
     assert (ex.r_short[0].item(), ex.r_long[0].item(), ex.m[0].item()) == (1.0, 0.25, 0.375)
     assert ex.episode_return[0].item() == 0.0  # the next episode starts from 0
@@ -166,18 +158,16 @@ def test_meta_episode_signal_reads_each_return_once_at_the_episode_end():
     for r in (1.0, 2.0, -1.0):
         feed(step, [r])
     assert torch.equal(ex.m[1:], step.m) and torch.equal(ex.r_long[1:], step.r_long)
-    feed_step(ex, *steps[3])
-    feed_step(ex, *steps[4])
+    feed(ex, *steps[3])
+    feed(ex, *steps[4])
     assert (ex.r_short[0].item(), ex.m[0].item(), ex.episode_return[0].item()) == (1.0, 0.375, 6.0)
     assert ex.episode_return[1].item() == 0.0  # a step-reading run keeps no return
 
 
 def test_meta_episode_signal_counts_a_truncation_as_an_end():
     ex = MetaExplorer(1, 3, 1, reading="direct", tau1=2.0, tau2=4.0, mu=0.5, signal="episode")
-    obs, no, yes = torch.ones(1, 1), torch.tensor([False]), torch.tensor([True])
-    action = ParamAction(torch.zeros(1, dtype=torch.long), torch.zeros(1, 1))
-    ex.observe(Transition(obs, action, torch.tensor([3.0]), obs, no, no))
-    ex.observe(Transition(obs, action, torch.tensor([1.0]), obs, no, yes))
+    feed(ex, [3.0])
+    feed(ex, [1.0], truncated=[True])
     assert (ex.r_short.item(), ex.episode_return.item()) == (2.0, 0.0)  # the return 4 read: 4 / 2
 
 

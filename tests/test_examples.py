@@ -1,6 +1,8 @@
 """The examples run: a custom Gymnasium environment and a custom ExplorationModule under the library."""
 
+import argparse
 import importlib.util
+import json
 import math
 import os
 import re
@@ -280,3 +282,50 @@ def test_training_successes_counts_the_rewards_that_reach_the_threshold_per_wind
     np.savez(tmp_path / "metrics.npz", reward=reward)
     out = run("examples/training_successes.py", str(tmp_path), "--window", "3")
     assert out.splitlines()[1:] == ["        0: 1, 0", "        3: 2, 0", "        6: 0, 1"]
+
+
+def fake_block(path, steps, values, final=None, env_steps=None):
+    path.mkdir()
+    np.savez(path / "metrics.npz", eval_step=np.array(steps), eval_greedy_success=np.array(values),
+             eval_greedy_return=10 * np.array(values))
+    if final is not None:
+        (path / "summary.json").write_text(json.dumps({"env_steps": env_steps, "final_greedy_success_per_run": final}))
+    return path
+
+
+def test_benchmark_curves_averages_each_block_over_its_runs_by_hand(tmp_path):
+    module = load("benchmark_curves")
+    a = fake_block(tmp_path / "a", [10, 20], [[0.2, 0.6], [0.4, 1.0]], final=[0.5, 0.7], env_steps=20)
+    b = fake_block(tmp_path / "b", [10, 20, 30], [[0.1, 0.2, 0.3]])  # interrupted: no summary
+    rows = module.main([f"first={a}", f"second={b}", "--figure", str(tmp_path / "f.png"),
+                        "--json", str(tmp_path / "c.json")])
+    sd = round(0.1 * 2 ** 0.5, 4)  # the sample sd of two values 0.2 apart
+    assert rows["first"] == {"runs": 2, "steps": [10, 20], "mean": [0.3, 0.8], "sd": [sd, 2 * sd], "final_step": 20,
+                             "final_per_run": [0.5, 0.7], "final_mean": 0.6, "final_sd": sd}
+    assert rows["second"] == {"runs": 1, "steps": [10, 20, 30], "mean": [0.1, 0.2, 0.3], "sd": [0.0, 0.0, 0.0]}
+    assert json.loads((tmp_path / "c.json").read_text()) == rows
+    assert (tmp_path / "f.png").stat().st_size > 1000
+    assert module.read_curve(a, "return").values.tolist() == [[2.0, 6.0], [4.0, 10.0]]
+    assert module.read_curve(a, "return").final is None  # the summary has no final return
+
+
+def test_benchmark_curves_names_what_a_directory_lacks(tmp_path):
+    module = load("benchmark_curves")
+    with pytest.raises(ValueError, match="found none"):
+        module.read_curve(tmp_path)
+    np.savez(tmp_path / "metrics.npz", reward=np.zeros((1, 3)))
+    with pytest.raises(ValueError, match=r"arrays eval_step and eval_greedy_success, found \[\].*success_return"):
+        module.read_curve(tmp_path)
+    with pytest.raises(ValueError, match="metric: expected one of"):
+        module.read_curve(tmp_path, "reward")
+    with pytest.raises(argparse.ArgumentTypeError, match="expected LABEL=RUN_DIR, got 'nolabel'"):
+        module.parse_pair("nolabel")
+
+
+def test_benchmark_curves_reads_a_real_runs_curve_and_final_evaluation(tmp_path):
+    run("-m", "torchparam.run", "experiment=bench_platform", "runs=2", "steps=200", "evaluate.every=100",
+        "evaluate.episodes=2", "evaluate.final_episodes=3", "progress=false", f"hydra.run.dir={tmp_path}")
+    out = run("examples/benchmark_curves.py", f"platform={tmp_path}")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    final = f"{summary['final_greedy_success']:.3f}"
+    assert re.search(rf"\| platform \| 2 \| [\d.]+, [\d.]+ \| {final} \+- [\d.]+ at 200 \|", out), out

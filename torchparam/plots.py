@@ -134,6 +134,37 @@ def comparison_figure(curves: Mapping[str, np.ndarray], switches: Sequence[int] 
     return fig
 
 
+def sample_sd(values: np.ndarray) -> np.ndarray:
+    """The sd over runs (axis 0) with ddof 1, as docs/BENCHMARKS.md reports it; 0 for a single run."""
+    return values.std(0, ddof=1) if values.shape[0] > 1 else np.zeros(values.shape[1:])
+
+
+def eval_curve_figure(curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                      finals: Mapping[str, tuple[int, np.ndarray]] | None = None, ylabel: str = "greedy success"):
+    """Learning curves of deep benchmarks: mean +- sample sd over runs of each ``(eval_step [E], values [R, E])``.
+
+    ``finals`` adds, per label, the final evaluation (``env_steps``, per-run values ``[R]``) as an open
+    marker with its sd, drawn apart from the curve because it plays more episodes than a curve point;
+    each label's marker sits a little further right of its step, so that equal steps do not hide each other.
+    """
+    fig, ax = _pyplot().subplots(figsize=(8, 4))
+    shift = 0.012 * max(float(steps.max()) for steps, _ in curves.values()) if curves else 0.0
+    for i, (name, (steps, values)) in enumerate(curves.items()):
+        color = COLORS[i % len(COLORS)]
+        mean, sd = values.mean(0), sample_sd(values)
+        ax.fill_between(steps, mean - sd, mean + sd, color=color, alpha=0.12, lw=0)
+        ax.plot(steps, mean, color=color, lw=1.4, marker="o", ms=3, label=f"{name} (n={values.shape[0]})")
+        if finals and name in finals:
+            at, per_run = finals[name]
+            ax.errorbar([at + (i + 1) * shift], [per_run.mean()], yerr=[float(sample_sd(per_run))], color=color, marker="o",
+                        mfc="white", ms=6, capsize=3, lw=1)
+    ax.set_xlabel("training steps per run")
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 def save(fig, path: Path) -> None:
     """Save a figure as PNG and release it."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)

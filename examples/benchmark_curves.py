@@ -1,0 +1,119 @@
+"""Learning curves of finished deep-benchmark runs, side by side: one figure, one table, one JSON.
+
+Each run directory holds the greedy curve the run recorded (``metrics.npz``: ``eval_step``,
+``eval_greedy_success`` or ``eval_greedy_return``, one row per run on the run axis) and, when it ended, its
+final evaluation (``summary.json``: ``final_greedy_*_per_run`` after ``env_steps``). Blocks of different
+sizes, seeds or lengths can share a figure; the table says how many runs each line averages. The sd is
+the sample sd over runs (ddof 1, as in docs/BENCHMARKS.md; 0 for one run).
+
+    python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
+    python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
+        hydra.run.dir=outputs/meta_state
+    python examples/benchmark_curves.py preset=outputs/preset meta_state=outputs/meta_state \\
+        --figure outputs/goal_curves.png --json outputs/goal_curves.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from torchparam import plots
+from torchparam.plots import sample_sd
+
+METRICS = ("success", "return")
+
+
+@dataclass
+class Curve:
+    """One block of runs: its greedy curve ``[R, E]`` at ``steps [E]``, and its final evaluation if it has one."""
+
+    steps: np.ndarray
+    values: np.ndarray
+    final_step: int | None = None
+    final: np.ndarray | None = None
+
+    def row(self) -> dict:
+        """The numbers the table and the JSON report: means and sds over runs."""
+        out = {"runs": int(self.values.shape[0]), "steps": self.steps.tolist(),
+               "mean": self.values.mean(0).round(4).tolist(), "sd": sample_sd(self.values).round(4).tolist()}
+        if self.final is not None:
+            out |= {"final_step": self.final_step, "final_per_run": self.final.round(4).tolist(),
+                    "final_mean": round(float(self.final.mean()), 4),
+                    "final_sd": round(float(sample_sd(self.final)), 4)}
+        return out
+
+
+def read_curve(run_dir: Path | str, metric: str = "success") -> Curve:
+    """The greedy curve of one run directory, and its final evaluation when ``summary.json`` has one.
+
+    Raises:
+        ValueError: naming the directory and the array, when the run recorded no such curve (a run
+            without ``evaluate.every``, or ``metric=success`` without ``evaluate.success_return``).
+    """
+    if metric not in METRICS:
+        raise ValueError(f"metric: expected one of {METRICS}, got {metric!r}")
+    run_dir = Path(run_dir)
+    name = f"eval_greedy_{metric}"
+    if not (run_dir / "metrics.npz").is_file():
+        raise ValueError(f"{run_dir}: expected a run directory with metrics.npz, found none")
+    with np.load(run_dir / "metrics.npz", allow_pickle=False) as z:
+        if "eval_step" not in z.files or name not in z.files:
+            raise ValueError(f"{run_dir / 'metrics.npz'}: expected arrays eval_step and {name}, found "
+                             f"{sorted(k for k in z.files if k.startswith('eval'))} (run with evaluate.every"
+                             f"{' and evaluate.success_return' if metric == 'success' else ''})")
+        curve = Curve(np.asarray(z["eval_step"]), np.atleast_2d(np.asarray(z[name], dtype=float)))
+    summary = run_dir / "summary.json"
+    if summary.is_file():
+        s = json.loads(summary.read_text())
+        per_run = s.get(f"final_greedy_{metric}_per_run")
+        if per_run is not None:
+            curve.final_step, curve.final = int(s["env_steps"]), np.asarray(per_run, dtype=float)
+    return curve
+
+
+def parse_pair(text: str) -> tuple[str, Path]:
+    """``LABEL=DIR`` from the command line."""
+    label, sep, path = text.partition("=")
+    if not sep or not label or not path:
+        raise argparse.ArgumentTypeError(f"expected LABEL=RUN_DIR, got {text!r}")
+    return label, Path(path)
+
+
+def table(rows: dict[str, dict]) -> str:
+    """A Markdown table: each block's curve as mean over runs, its final mean +- sd."""
+    lines = ["| block | runs | curve (mean over runs) | final (mean +- sd) |", "| --- | --- | --- | --- |"]
+    for label, r in rows.items():
+        curve = ", ".join(f"{m:.3f}" for m in r["mean"])
+        final = f"{r['final_mean']:.3f} +- {r['final_sd']:.3f} at {r['final_step']:,}" if "final_mean" in r else "-"
+        lines.append(f"| {label} | {r['runs']} | {curve} | {final} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("blocks", nargs="+", type=parse_pair, metavar="LABEL=RUN_DIR")
+    parser.add_argument("--metric", choices=METRICS, default="success")
+    parser.add_argument("--figure", type=Path, default=None, help="PNG to write (none by default)")
+    parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")
+    args = parser.parse_args(argv)
+    curves = {label: read_curve(path, args.metric) for label, path in args.blocks}
+    rows = {label: c.row() for label, c in curves.items()}
+    print(table(rows))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    if args.figure:
+        fig = plots.eval_curve_figure({k: (c.steps, c.values) for k, c in curves.items()},
+                                      {k: (c.final_step, c.final) for k, c in curves.items() if c.final is not None},
+                                      ylabel=f"greedy {args.metric}")
+        plots.save(fig, args.figure)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -156,8 +156,8 @@ def eval_curve_figure(curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
         ax.plot(steps, mean, color=color, lw=1.4, marker="o", ms=3, label=f"{name} (n={values.shape[0]})")
         if finals and name in finals:
             at, per_run = finals[name]
-            ax.errorbar([at + (i + 1) * shift], [per_run.mean()], yerr=[float(sample_sd(per_run))], color=color, marker="o",
-                        mfc="white", ms=6, capsize=3, lw=1)
+            ax.errorbar([at + (i + 1) * shift], [per_run.mean()], yerr=[float(sample_sd(per_run))], color=color,
+                        marker="o", mfc="white", ms=6, capsize=3, lw=1)
     ax.set_xlabel("training steps per run")
     ax.set_ylabel(ylabel)
     ax.legend(loc="lower right", fontsize=8)

@@ -4,7 +4,9 @@ Each run directory holds the greedy curve the run recorded (``metrics.npz``: ``e
 ``eval_greedy_success`` or ``eval_greedy_return``, one row per run on the run axis) and, when it ended, its
 final evaluation (``summary.json``: ``final_greedy_*_per_run`` after ``env_steps``). Blocks of different
 sizes, seeds or lengths can share a figure; the table says how many runs each line averages. The sd is
-the sample sd over runs (ddof 1, as in docs/BENCHMARKS.md; 0 for one run).
+the sample sd over runs (ddof 1, as in docs/BENCHMARKS.md; 0 for one run). ``LABEL=DIR1,DIR2`` pools the
+runs of several directories of one protocol (blocks of other seeds) into one line: their curves must be
+taken at the same steps.
 
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
@@ -76,12 +78,31 @@ def read_curve(run_dir: Path | str, metric: str = "success") -> Curve:
     return curve
 
 
-def parse_pair(text: str) -> tuple[str, Path]:
-    """``LABEL=DIR`` from the command line."""
-    label, sep, path = text.partition("=")
-    if not sep or not label or not path:
-        raise argparse.ArgumentTypeError(f"expected LABEL=RUN_DIR, got {text!r}")
-    return label, Path(path)
+def pool(curves: list[Curve], label: str) -> Curve:
+    """The runs of several blocks of one protocol as one block (their run axes joined).
+
+    Raises:
+        ValueError: naming the label, when the blocks' curves or final evaluations were taken at other steps.
+    """
+    first = curves[0]
+    for c in curves[1:]:
+        if c.steps.tolist() != first.steps.tolist():
+            raise ValueError(f"{label}: expected every pooled block's curve at the same steps, got "
+                             f"{first.steps.tolist()} and {c.steps.tolist()}")
+    values = np.concatenate([c.values for c in curves])
+    finals = [c for c in curves if c.final is not None]
+    if len(finals) != len(curves) or len({c.final_step for c in finals}) > 1:
+        return Curve(first.steps, values)  # a final evaluation only where every block has one, at one step
+    return Curve(first.steps, values, first.final_step, np.concatenate([c.final for c in finals]))
+
+
+def parse_pair(text: str) -> tuple[str, list[Path]]:
+    """``LABEL=DIR`` or ``LABEL=DIR1,DIR2,...`` from the command line."""
+    label, sep, paths = text.partition("=")
+    dirs = [Path(p) for p in paths.split(",") if p]
+    if not sep or not label or not dirs:
+        raise argparse.ArgumentTypeError(f"expected LABEL=RUN_DIR[,RUN_DIR...], got {text!r}")
+    return label, dirs
 
 
 def table(rows: dict[str, dict]) -> str:
@@ -96,12 +117,12 @@ def table(rows: dict[str, dict]) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("blocks", nargs="+", type=parse_pair, metavar="LABEL=RUN_DIR")
+    parser.add_argument("blocks", nargs="+", type=parse_pair, metavar="LABEL=RUN_DIR[,RUN_DIR...]")
     parser.add_argument("--metric", choices=METRICS, default="success")
     parser.add_argument("--figure", type=Path, default=None, help="PNG to write (none by default)")
     parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")
     args = parser.parse_args(argv)
-    curves = {label: read_curve(path, args.metric) for label, path in args.blocks}
+    curves = {label: pool([read_curve(d, args.metric) for d in dirs], label) for label, dirs in args.blocks}
     rows = {label: c.row() for label, c in curves.items()}
     print(table(rows))
     if args.json:

@@ -318,8 +318,23 @@ def test_benchmark_curves_names_what_a_directory_lacks(tmp_path):
         module.read_curve(tmp_path)
     with pytest.raises(ValueError, match="metric: expected one of"):
         module.read_curve(tmp_path, "reward")
-    with pytest.raises(argparse.ArgumentTypeError, match="expected LABEL=RUN_DIR, got 'nolabel'"):
+    with pytest.raises(argparse.ArgumentTypeError, match=r"expected LABEL=RUN_DIR\[,RUN_DIR...\], got 'nolabel'"):
         module.parse_pair("nolabel")
+
+
+def test_benchmark_curves_pools_blocks_of_one_protocol_and_refuses_other_steps(tmp_path):
+    module = load("benchmark_curves")
+    a = fake_block(tmp_path / "a", [10, 20], [[0.2, 0.6]], final=[0.5], env_steps=20)
+    b = fake_block(tmp_path / "b", [10, 20], [[0.4, 1.0], [0.0, 0.2]], final=[0.7, 0.3], env_steps=20)
+    c = fake_block(tmp_path / "c", [10, 20], [[1.0, 1.0]])  # no final evaluation
+    d = fake_block(tmp_path / "d", [10, 30], [[1.0, 1.0]])
+    rows = module.main([f"ab={a},{b}", f"ac={a},{c}"])
+    assert rows["ab"]["runs"] == 3 and rows["ab"]["mean"] == [0.2, 0.6]
+    assert rows["ab"]["final_per_run"] == [0.5, 0.7, 0.3] and rows["ab"]["final_mean"] == 0.5
+    assert rows["ac"]["mean"] == [0.6, 0.8] and "final_mean" not in rows["ac"]  # not every block has a final
+    with pytest.raises(ValueError, match=r"ad: expected every pooled block's curve at the same steps, got \[10, 20\] "
+                                         r"and \[10, 30\]"):
+        module.main([f"ad={a},{d}"])
 
 
 def test_benchmark_curves_reads_a_real_runs_curve_and_final_evaluation(tmp_path):

@@ -64,6 +64,9 @@ def test_the_sink_scores_success_and_keeps_a_curve_that_a_resume_continues():
     ev.on_end(exp, "ok")
     assert ev.results["final_greedy_return_per_run"] == [1.0, 2.0] and ev.results["final_greedy_return"] == 1.5
     assert ev.results["final_greedy_success_per_run"] == [0.0, 1.0] and ev.results["env_steps"] == 30
+    # numpy's sd over the two runs (ddof 0): |1 - 2| / 2 and |0 - 1| / 2
+    assert ev.results["final_greedy_return_sd_over_runs"] == 0.5
+    assert ev.results["final_greedy_success_sd_over_runs"] == 0.5
     saved = ev.arrays()
     assert saved["eval_step"].tolist() == [10, 20, 30] and saved["eval_greedy_return"].shape == (2, 3)
     # run 0 returns 1 (below 2), run 1 returns 2: every point's successes, as the final score's
@@ -204,6 +207,7 @@ def test_keep_best_keeps_each_learners_earliest_best_point_and_scores_it_at_the_
     assert r["final_greedy_success_per_run"] == [0.0, 0.0] and r["best_greedy_success_per_run"] == [1.0, 1.0]
     assert r["best_greedy_return_per_run"] == [1.0, 2.0] and r["best_greedy_success"] == 1.0
     assert r["best_step_per_run"] == [10, 20]
+    assert r["best_greedy_return_sd_over_runs"] == 0.5 and r["best_greedy_success_sd_over_runs"] == 0.0
     assert exp.agent.w.tolist() == [0, 0]  # the last policy is put back (the checkpoint saves it after)
     saved = ev.arrays()
     assert saved["best_step"].tolist() == [10, 20] and saved["best_policy.w"].tolist() == [1, 1]

@@ -273,23 +273,26 @@ class GreedyEvaluation(Sink):
         if status != "ok" or not self.final_episodes:
             return
         per_run = self._score(exp, "final")
-        self.results.update(final_greedy_return_sd_over_runs=float(np.std(per_run)),
-                            final_greedy_episodes=self.final_episodes)
+        self.results.update(final_greedy_episodes=self.final_episodes)
         if self.best_policy is not None and self.best_step is not None:
             self._score_best(exp, per_run.shape[0])
 
     def _score(self, exp: Experiment, policy: str) -> np.ndarray:
-        """``{policy}_greedy_return`` (NaN, not inf, when no episode ended), its ``_per_run`` and with
-        ``success_return`` the success, of the agent's policy now on the final episodes; returns ``[R]``."""
+        """``{policy}_greedy_return`` (NaN, not inf, when no episode ended), its ``_per_run`` and
+        ``_sd_over_runs`` and with ``success_return`` the same of the success, of the agent's policy now on
+        the final episodes; returns ``[R]``. The sds are numpy's (ddof 0), as every ``*_sd_over_runs`` of
+        the house (``torchparam.summary.mean_sd``); docs/BENCHMARKS.md's tables give the sample sd."""
         returns = self._returns(exp, self.final_episodes)
         per_run = returns.nanmean(1).cpu().numpy()
         mean = float(np.mean(per_run))
         self.results.update({f"{policy}_greedy_return": mean if math.isfinite(mean) else float("nan"),
-                             f"{policy}_greedy_return_per_run": [float(x) for x in per_run]})
+                             f"{policy}_greedy_return_per_run": [float(x) for x in per_run],
+                             f"{policy}_greedy_return_sd_over_runs": float(np.std(per_run))})
         if self.success_return is not None:
             success = self._success(returns)
             self.results.update({f"{policy}_greedy_success": float(np.mean(success)),
-                                 f"{policy}_greedy_success_per_run": [float(x) for x in success]})
+                                 f"{policy}_greedy_success_per_run": [float(x) for x in success],
+                                 f"{policy}_greedy_success_sd_over_runs": float(np.std(success))})
         return per_run
 
     def _score_best(self, exp: Experiment, runs: int) -> None:

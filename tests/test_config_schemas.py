@@ -100,3 +100,13 @@ def test_a_composed_group_holds_its_schemas_defaults(group, name, schema):
 def test_a_composed_explorer_builds_its_class(name, schema):
     explorer = build(compose_group("explorer", name).explorer, runs=2, num_actions=6, num_params=1)
     assert type(explorer) is target_of(schema)
+
+
+def test_meta_episode_is_the_episodic_meta_command_of_the_goal_benchmarks():
+    """docs/BENCHMARKS.md's Goal blocks ran the long form; the variant must be the same explorer."""
+    long_form = ["explorer=meta", "explorer.signal=episode", "explorer.reading=direct", "explorer.sigma_max=0.5",
+                 "explorer.sigma_zero=0.3", "explorer.b0=20", "explorer.slope=20", "explorer.mu=0.5"]
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        long_cfg = compose("config", overrides=["experiment=bench_goal", *long_form])
+        short_cfg = compose("config", overrides=["experiment=bench_goal", "explorer=meta_episode"])
+    assert OmegaConf.to_container(long_cfg.explorer) == OmegaConf.to_container(short_cfg.explorer)

@@ -371,6 +371,7 @@ SCHEMAS = [
 VARIANTS = [
     ("explorer", "epsilon_ou_uniform", "epsilon_ou"),
     ("explorer", "epsilon_ou_steps", "epsilon_ou"),
+    ("explorer", "meta_episode", "meta"),
 ]
 
 

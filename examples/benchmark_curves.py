@@ -6,13 +6,16 @@ final evaluation (``summary.json``: ``final_greedy_*_per_run`` after ``env_steps
 sizes, seeds or lengths can share a figure; the table says how many runs each line averages. The sd is
 the sample sd over runs (ddof 1, as in docs/BENCHMARKS.md; 0 for one run). ``LABEL=DIR1,DIR2`` pools the
 runs of several directories of one protocol (blocks of other seeds) into one line: their curves must be
-taken at the same steps.
+taken at the same steps. ``--kept FILE.json`` draws the rows of an earlier run of this script beside the
+new blocks, from the numbers that file kept (its run directories may be gone); its rows cannot be pooled.
 
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
         hydra.run.dir=outputs/meta_state
     python examples/benchmark_curves.py preset=outputs/preset meta_state=outputs/meta_state \\
         --figure outputs/goal_curves.png --json outputs/goal_curves.json
+    python examples/benchmark_curves.py --kept outputs/goal_curves.json fixed=outputs/fixed \\
+        --figure outputs/goal_curves_3.png --json outputs/goal_curves_3.json
 """
 
 from __future__ import annotations
@@ -42,7 +45,8 @@ class Curve:
     def row(self) -> dict:
         """The numbers the table and the JSON report: means and sds over runs."""
         out = {"runs": int(self.values.shape[0]), "steps": self.steps.tolist(),
-               "mean": self.values.mean(0).round(4).tolist(), "sd": sample_sd(self.values).round(4).tolist()}
+               "mean": self.values.mean(0).round(4).tolist(), "sd": sample_sd(self.values).round(4).tolist(),
+               "per_run": self.values.round(4).tolist()}
         if self.final is not None:
             out |= {"final_step": self.final_step, "final_per_run": self.final.round(4).tolist(),
                     "final_mean": round(float(self.final.mean()), 4),
@@ -96,6 +100,23 @@ def pool(curves: list[Curve], label: str) -> Curve:
     return Curve(first.steps, values, first.final_step, np.concatenate([c.final for c in finals]))
 
 
+def read_kept(path: Path) -> dict[str, dict]:
+    """The rows an earlier run of this script wrote with ``--json``, to draw again beside new blocks.
+
+    Raises:
+        ValueError: naming the file and the row, when a row lacks a number the figure and the table need.
+    """
+    rows = json.loads(Path(path).read_text())
+    if not isinstance(rows, dict):
+        raise ValueError(f"{path}: expected an object of rows by label (a --json output), got {type(rows).__name__}")
+    for label, r in rows.items():
+        need = ("runs", "steps", "mean", "sd") + (("final_step", "final_sd") if "final_mean" in r else ())
+        missing = [k for k in need if k not in r] if isinstance(r, dict) else list(need)
+        if missing:
+            raise ValueError(f"{path}: row {label!r} lacks {missing} (expected a --json output of this script)")
+    return rows
+
+
 def parse_pair(text: str) -> tuple[str, list[Path]]:
     """``LABEL=DIR`` or ``LABEL=DIR1,DIR2,...`` from the command line."""
     label, sep, paths = text.partition("=")
@@ -117,21 +138,32 @@ def table(rows: dict[str, dict]) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("blocks", nargs="+", type=parse_pair, metavar="LABEL=RUN_DIR[,RUN_DIR...]")
+    parser.add_argument("blocks", nargs="*", type=parse_pair, metavar="LABEL=RUN_DIR[,RUN_DIR...]")
+    parser.add_argument("--kept", type=Path, action="append", default=[], metavar="FILE.json",
+                        help="rows of an earlier --json output to draw first (repeatable)")
     parser.add_argument("--metric", choices=METRICS, default="success")
     parser.add_argument("--figure", type=Path, default=None, help="PNG to write (none by default)")
     parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")
     args = parser.parse_args(argv)
-    curves = {label: pool([read_curve(d, args.metric) for d in dirs], label) for label, dirs in args.blocks}
-    rows = {label: c.row() for label, c in curves.items()}
+    rows: dict[str, dict] = {}
+    for path in args.kept:
+        for label, r in read_kept(path).items():
+            if label in rows:
+                raise ValueError(f"--kept {path}: label {label!r} is already drawn; expected each label once")
+            rows[label] = r
+    for label, dirs in args.blocks:
+        if label in rows:
+            raise ValueError(f"{label}={','.join(map(str, dirs))}: label {label!r} is already drawn; "
+                             "expected each label once")
+        rows[label] = pool([read_curve(d, args.metric) for d in dirs], label).row()
+    if not rows:
+        parser.error("expected at least one LABEL=RUN_DIR block or --kept FILE.json")
     print(table(rows))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     if args.figure:
-        fig = plots.eval_curve_figure({k: (c.steps, c.values) for k, c in curves.items()},
-                                      {k: (c.final_step, c.final) for k, c in curves.items() if c.final is not None},
-                                      ylabel=f"greedy {args.metric}")
+        fig = plots.eval_curve_figure(rows, ylabel=f"greedy {args.metric}")
         plots.save(fig, args.figure)
     return rows
 

@@ -300,13 +300,43 @@ def test_benchmark_curves_averages_each_block_over_its_runs_by_hand(tmp_path):
     rows = module.main([f"first={a}", f"second={b}", "--figure", str(tmp_path / "f.png"),
                         "--json", str(tmp_path / "c.json")])
     sd = round(0.1 * 2 ** 0.5, 4)  # the sample sd of two values 0.2 apart
-    assert rows["first"] == {"runs": 2, "steps": [10, 20], "mean": [0.3, 0.8], "sd": [sd, 2 * sd], "final_step": 20,
+    assert rows["first"] == {"runs": 2, "steps": [10, 20], "mean": [0.3, 0.8], "sd": [sd, 2 * sd],
+                             "per_run": [[0.2, 0.6], [0.4, 1.0]], "final_step": 20,
                              "final_per_run": [0.5, 0.7], "final_mean": 0.6, "final_sd": sd}
-    assert rows["second"] == {"runs": 1, "steps": [10, 20, 30], "mean": [0.1, 0.2, 0.3], "sd": [0.0, 0.0, 0.0]}
+    assert rows["second"] == {"runs": 1, "steps": [10, 20, 30], "mean": [0.1, 0.2, 0.3], "sd": [0.0, 0.0, 0.0],
+                              "per_run": [[0.1, 0.2, 0.3]]}
     assert json.loads((tmp_path / "c.json").read_text()) == rows
     assert (tmp_path / "f.png").stat().st_size > 1000
     assert module.read_curve(a, "return").values.tolist() == [[2.0, 6.0], [4.0, 10.0]]
     assert module.read_curve(a, "return").final is None  # the summary has no final return
+
+
+def test_benchmark_curves_draws_kept_rows_beside_new_blocks_and_refuses_a_label_twice(tmp_path):
+    module = load("benchmark_curves")
+    a = fake_block(tmp_path / "a", [10, 20], [[0.2, 0.6], [0.4, 1.0]], final=[0.5, 0.7], env_steps=20)
+    b = fake_block(tmp_path / "b", [10, 20], [[0.0, 0.5]])
+    first = module.main([f"first={a}", "--json", str(tmp_path / "first.json")])
+    old = {"runs": 3, "steps": [10], "mean": [0.5], "sd": [0.1]}  # a row of an older file: no per_run
+    (tmp_path / "old.json").write_text(json.dumps({"old": old}))
+    rows = module.main(["--kept", str(tmp_path / "first.json"), "--kept", str(tmp_path / "old.json"), f"second={b}",
+                        "--figure", str(tmp_path / "f.png")])
+    assert list(rows) == ["first", "old", "second"]
+    assert rows["first"] == first["first"] and rows["old"] == old and rows["second"]["mean"] == [0.0, 0.5]
+    assert (tmp_path / "f.png").stat().st_size > 1000
+    assert module.main(["--kept", str(tmp_path / "old.json")]) == {"old": old}  # a figure redrawn from its JSON alone
+    with pytest.raises(ValueError, match=r"first=.*: label 'first' is already drawn"):
+        module.main(["--kept", str(tmp_path / "first.json"), f"first={b}"])
+    with pytest.raises(ValueError, match=r"--kept .*first.json: label 'first' is already drawn"):
+        module.main(["--kept", str(tmp_path / "first.json"), "--kept", str(tmp_path / "first.json")])
+    (tmp_path / "bad.json").write_text(json.dumps({"x": {"runs": 1, "steps": [1], "mean": [0], "sd": [0],
+                                                         "final_mean": 0.5}}))
+    with pytest.raises(ValueError, match=r"bad.json: row 'x' lacks \['final_step', 'final_sd'\]"):
+        module.main(["--kept", str(tmp_path / "bad.json")])
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="expected an object of rows by label"):
+        module.main(["--kept", str(tmp_path / "list.json")])
+    with pytest.raises(SystemExit):
+        module.main([])
 
 
 def test_benchmark_curves_names_what_a_directory_lacks(tmp_path):

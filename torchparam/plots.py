@@ -139,24 +139,24 @@ def sample_sd(values: np.ndarray) -> np.ndarray:
     return values.std(0, ddof=1) if values.shape[0] > 1 else np.zeros(values.shape[1:])
 
 
-def eval_curve_figure(curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
-                      finals: Mapping[str, tuple[int, np.ndarray]] | None = None, ylabel: str = "greedy success"):
-    """Learning curves of deep benchmarks: mean +- sample sd over runs of each ``(eval_step [E], values [R, E])``.
+def eval_curve_figure(rows: Mapping[str, Mapping], ylabel: str = "greedy success"):
+    """Learning curves of deep benchmarks, drawn from the rows a benchmark table keeps.
 
-    ``finals`` adds, per label, the final evaluation (``env_steps``, per-run values ``[R]``) as an open
-    marker with its sd, drawn apart from the curve because it plays more episodes than a curve point;
-    each label's marker sits a little further right of its step, so that equal steps do not hide each other.
+    Each row holds ``steps``, ``mean`` and ``sd`` over its ``runs`` (the sample sd), and optionally the final
+    evaluation as ``final_step``, ``final_mean`` and ``final_sd``: drawing from these numbers, not from the
+    runs, lets a figure be redrawn from its JSON after the run directories are gone. The final evaluation is
+    an open marker apart from the curve because it plays more episodes than a curve point; each label's
+    marker sits a little further right of its step, so that equal steps do not hide each other.
     """
     fig, ax = _pyplot().subplots(figsize=(8, 4))
-    shift = 0.012 * max(float(steps.max()) for steps, _ in curves.values()) if curves else 0.0
-    for i, (name, (steps, values)) in enumerate(curves.items()):
+    shift = 0.012 * max(max(r["steps"]) for r in rows.values()) if rows else 0.0
+    for i, (name, r) in enumerate(rows.items()):
         color = COLORS[i % len(COLORS)]
-        mean, sd = values.mean(0), sample_sd(values)
+        steps, mean, sd = (np.asarray(r[k], dtype=float) for k in ("steps", "mean", "sd"))
         ax.fill_between(steps, mean - sd, mean + sd, color=color, alpha=0.12, lw=0)
-        ax.plot(steps, mean, color=color, lw=1.4, marker="o", ms=3, label=f"{name} (n={values.shape[0]})")
-        if finals and name in finals:
-            at, per_run = finals[name]
-            ax.errorbar([at + (i + 1) * shift], [per_run.mean()], yerr=[float(sample_sd(per_run))], color=color,
+        ax.plot(steps, mean, color=color, lw=1.4, marker="o", ms=3, label=f"{name} (n={r['runs']})")
+        if "final_mean" in r:
+            ax.errorbar([r["final_step"] + (i + 1) * shift], [r["final_mean"]], yerr=[r["final_sd"]], color=color,
                         marker="o", mfc="white", ms=6, capsize=3, lw=1)
     ax.set_xlabel("training steps per run")
     ax.set_ylabel(ylabel)

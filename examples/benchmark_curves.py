@@ -7,7 +7,8 @@ sizes, seeds or lengths can share a figure; the table says how many runs each li
 the sample sd over runs (ddof 1, as in docs/BENCHMARKS.md; 0 for one run). ``LABEL=DIR1,DIR2`` pools the
 runs of several directories of one protocol (blocks of other seeds) into one line: their curves must be
 taken at the same steps. ``--kept FILE.json`` draws the rows of an earlier run of this script beside the
-new blocks, from the numbers that file kept (its run directories may be gone); its rows cannot be pooled.
+new blocks, from the numbers that file kept (its run directories may be gone); ``--kept FILE.json#LABEL``
+draws that one row. Kept rows cannot be pooled.
 
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
@@ -100,12 +101,14 @@ def pool(curves: list[Curve], label: str) -> Curve:
     return Curve(first.steps, values, first.final_step, np.concatenate([c.final for c in finals]))
 
 
-def read_kept(path: Path) -> dict[str, dict]:
-    """The rows an earlier run of this script wrote with ``--json``, to draw again beside new blocks.
+def read_kept(spec: str) -> dict[str, dict]:
+    """The rows an earlier run of this script wrote with ``--json`` (``FILE.json``, or ``FILE.json#LABEL`` for one).
 
     Raises:
-        ValueError: naming the file and the row, when a row lacks a number the figure and the table need.
+        ValueError: naming the file and the row, when a row lacks a number the figure and the table need, or
+            the label is not in the file.
     """
+    path, _, only = spec.partition("#")
     rows = json.loads(Path(path).read_text())
     if not isinstance(rows, dict):
         raise ValueError(f"{path}: expected an object of rows by label (a --json output), got {type(rows).__name__}")
@@ -114,6 +117,10 @@ def read_kept(path: Path) -> dict[str, dict]:
         missing = [k for k in need if k not in r] if isinstance(r, dict) else list(need)
         if missing:
             raise ValueError(f"{path}: row {label!r} lacks {missing} (expected a --json output of this script)")
+    if only:
+        if only not in rows:
+            raise ValueError(f"--kept {spec}: expected a label of {path}, one of {sorted(rows)}; got {only!r}")
+        return {only: rows[only]}
     return rows
 
 
@@ -139,8 +146,8 @@ def table(rows: dict[str, dict]) -> str:
 def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("blocks", nargs="*", type=parse_pair, metavar="LABEL=RUN_DIR[,RUN_DIR...]")
-    parser.add_argument("--kept", type=Path, action="append", default=[], metavar="FILE.json",
-                        help="rows of an earlier --json output to draw first (repeatable)")
+    parser.add_argument("--kept", action="append", default=[], metavar="FILE.json[#LABEL]",
+                        help="rows of an earlier --json output (or its row LABEL) to draw first (repeatable)")
     parser.add_argument("--metric", choices=METRICS, default="success")
     parser.add_argument("--figure", type=Path, default=None, help="PNG to write (none by default)")
     parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")

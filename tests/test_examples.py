@@ -324,6 +324,12 @@ def test_benchmark_curves_draws_kept_rows_beside_new_blocks_and_refuses_a_label_
     assert rows["first"] == first["first"] and rows["old"] == old and rows["second"]["mean"] == [0.0, 0.5]
     assert (tmp_path / "f.png").stat().st_size > 1000
     assert module.main(["--kept", str(tmp_path / "old.json")]) == {"old": old}  # a figure redrawn from its JSON alone
+    both = tmp_path / "both.json"
+    module.main(["--kept", str(tmp_path / "old.json"), f"second={b}", "--json", str(both)])
+    assert module.main(["--kept", f"{both}#second"]) == {"second": rows["second"]}  # one row of a file
+    with pytest.raises(ValueError, match=r"#third: expected a label of .*both.json, one of \['old', 'second'\]; "
+                                         r"got 'third'"):
+        module.main(["--kept", f"{both}#third"])
     with pytest.raises(ValueError, match=r"first=.*: label 'first' is already drawn"):
         module.main(["--kept", str(tmp_path / "first.json"), f"first={b}"])
     with pytest.raises(ValueError, match=r"--kept .*first.json: label 'first' is already drawn"):

@@ -76,7 +76,7 @@ def run_figure(arrays: Mapping[str, np.ndarray], run: int = 0, title: str = "",
     ax.set_ylabel(label)
     if label == "engagement":
         ax.set_ylim(0, 10.2)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)  # where it hides least: curves can sit low (a run that never scores)
 
     ax = axes[1]
     action, param = arrays["action"][run], arrays["param"][run]
@@ -160,7 +160,7 @@ def eval_curve_figure(rows: Mapping[str, Mapping], ylabel: str = "greedy success
                         marker="o", mfc="white", ms=6, capsize=3, lw=1)
     ax.set_xlabel("training steps per run")
     ax.set_ylabel(ylabel)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)  # where it hides least: curves can sit low (a run that never scores)
     fig.tight_layout()
     return fig
 

@@ -44,14 +44,17 @@ class Curve:
     final: np.ndarray | None = None
 
     def row(self) -> dict:
-        """The numbers the table and the JSON report: means and sds over runs."""
+        """The numbers the table and the JSON report: means and sds over runs.
+
+        Kept to 6 decimals, so that the table's 3 do not round twice (0.99946 -> 0.9995 -> 1.000).
+        """
         out = {"runs": int(self.values.shape[0]), "steps": self.steps.tolist(),
-               "mean": self.values.mean(0).round(4).tolist(), "sd": sample_sd(self.values).round(4).tolist(),
-               "per_run": self.values.round(4).tolist()}
+               "mean": self.values.mean(0).round(6).tolist(), "sd": sample_sd(self.values).round(6).tolist(),
+               "per_run": self.values.round(6).tolist()}
         if self.final is not None:
-            out |= {"final_step": self.final_step, "final_per_run": self.final.round(4).tolist(),
-                    "final_mean": round(float(self.final.mean()), 4),
-                    "final_sd": round(float(sample_sd(self.final)), 4)}
+            out |= {"final_step": self.final_step, "final_per_run": self.final.round(6).tolist(),
+                    "final_mean": round(float(self.final.mean()), 6),
+                    "final_sd": round(float(sample_sd(self.final)), 6)}
         return out
 
 

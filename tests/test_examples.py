@@ -299,14 +299,16 @@ def test_benchmark_curves_averages_each_block_over_its_runs_by_hand(tmp_path):
     b = fake_block(tmp_path / "b", [10, 20, 30], [[0.1, 0.2, 0.3]])  # interrupted: no summary
     rows = module.main([f"first={a}", f"second={b}", "--figure", str(tmp_path / "f.png"),
                         "--json", str(tmp_path / "c.json")])
-    sd = round(0.1 * 2 ** 0.5, 4)  # the sample sd of two values 0.2 apart
-    assert rows["first"] == {"runs": 2, "steps": [10, 20], "mean": [0.3, 0.8], "sd": [sd, 2 * sd],
+    sd, sd2 = round(0.1 * 2 ** 0.5, 6), round(0.2 * 2 ** 0.5, 6)  # the sample sd of two values 0.2 (0.4) apart
+    assert rows["first"] == {"runs": 2, "steps": [10, 20], "mean": [0.3, 0.8], "sd": [sd, sd2],
                              "per_run": [[0.2, 0.6], [0.4, 1.0]], "final_step": 20,
                              "final_per_run": [0.5, 0.7], "final_mean": 0.6, "final_sd": sd}
     assert rows["second"] == {"runs": 1, "steps": [10, 20, 30], "mean": [0.1, 0.2, 0.3], "sd": [0.0, 0.0, 0.0],
                               "per_run": [[0.1, 0.2, 0.3]]}
     assert json.loads((tmp_path / "c.json").read_text()) == rows
     assert (tmp_path / "f.png").stat().st_size > 1000
+    near_one = module.Curve(np.array([10]), np.array([[0.99946]]), 10, np.array([0.99946, 0.99946])).row()
+    assert "| 0.999 | 0.999 +- 0.000 at 10 |" in module.table({"x": near_one})  # rounded once, not 1.000
     assert module.read_curve(a, "return").values.tolist() == [[2.0, 6.0], [4.0, 10.0]]
     assert module.read_curve(a, "return").final is None  # the summary has no final return
 

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from torchparam.app import code_version
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -76,6 +78,27 @@ def test_summary_reports_phases_and_config(fig1a_run):
     assert [(p["start"], p["stop"], p["action"]) for p in s["phases"]] == [(0, 200, "a6"), (200, 600, "a2")]
     assert s["phases"][1]["mean_engagement"] == pytest.approx(d["engagement"][:, 200:].mean(), rel=1e-5)
     assert s["config"]["explorer"]["sigma"] == 20.0 and s["config"]["seed"] == 1
+    assert s["code"] == code_version()  # the version and commit that ran it
+
+
+def test_code_version_names_the_commit_of_a_git_checkout_and_null_elsewhere(tmp_path):
+    import shutil
+
+    from torchparam import __version__
+
+    assert code_version(tmp_path) == {"version": __version__, "commit": None, "dirty": None}  # not a checkout
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    git = ["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    (tmp_path / "a.txt").write_text("1")
+    subprocess.run([*git, "add", "a.txt"], check=True)
+    subprocess.run([*git, "commit", "-qm", "a"], check=True)
+    head = subprocess.run([*git, "rev-parse", "HEAD"], check=True, capture_output=True, text=True).stdout.strip()
+    (tmp_path / "untracked.txt").write_text("x")  # untracked files do not make a checkout dirty
+    assert code_version(tmp_path) == {"version": __version__, "commit": head, "dirty": False}
+    (tmp_path / "a.txt").write_text("2")
+    assert code_version(tmp_path)["dirty"] is True
 
 
 def test_tensorboard_scalars_are_per_step_means_over_runs(fig1a_run):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import json
 import signal
+import subprocess
 import sys
 import threading
 import traceback
@@ -123,6 +124,29 @@ def with_first_values(cfg: DictConfig, combos: list[dict[str, Any]]) -> DictConf
     return out
 
 
+def code_version(where: Path | None = None) -> dict[str, Any]:
+    """The ``code`` entry of ``summary.json``: the package version and, in a git checkout, its commit.
+
+    A refactor that only reorders floating-point sums changes every later bit of a deep run, so a result
+    can be repeated exactly only at the commit that made it. ``commit`` and ``dirty`` (tracked files
+    changed since it) are null where the package is not in a git work tree or git cannot be run.
+    """
+    from torchparam import __version__
+
+    where = Path(__file__).resolve().parent if where is None else Path(where)
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "--verify", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    return {"version": __version__, "commit": commit, "dirty": None if status is None else bool(status)}
+
+
 def describe(cfg: DictConfig) -> dict[str, Any]:
     """The ``config`` entry of ``summary.json``: seed, runs, steps, device and the three groups."""
     container = to_container(cfg)
@@ -174,7 +198,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
                                config_yaml=config_yaml if state is None else None, written=exp.t)
     evaluation = make_evaluation(cfg, exp, run_dir / METRICS if state is not None else None)
     artifacts = Artifacts(out_dir, describe(cfg), int(cfg.runs), compress=bool(cfg.metrics.compress),
-                          evaluation=evaluation)
+                          evaluation=evaluation, code=code_version())
     every = int(cfg.checkpoint_every) if cfg.checkpoint and cfg.checkpoint_every else int(cfg.flush_every)
     checkpointer = Checkpointer(out_dir, artifacts, config_yaml, lambda: exp.t,
                                 every=int(cfg.checkpoint_every) if cfg.checkpoint else 0, at_end=bool(cfg.checkpoint))

@@ -42,11 +42,13 @@ class Artifacts(Sink):
         describe: the run's ``config`` entry of ``summary.json`` (seed, runs, steps, device, groups).
         runs: the config's ``runs`` (the summary's run count before any step).
         compress: zlib-compress ``metrics.npz`` (``metrics.compress``).
+        code: the ``code`` entry of ``summary.json`` (the version and commit that ran; none if not given).
     """
 
     def __init__(self, out_dir: Path, describe: dict[str, Any], runs: int, compress: bool = False,
-                 evaluation: Any = None):
+                 evaluation: Any = None, code: dict[str, Any] | None = None):
         self.out_dir, self.describe, self.runs, self.compress = Path(out_dir), describe, runs, compress
+        self.code = code
         self.evaluation = evaluation  # a GreedyEvaluation: its curve and final scores join the artifacts
         self.summary: dict[str, Any] = {}
         self.metrics_at: int | None = None  # the steps metrics.npz holds, once written by this process
@@ -63,7 +65,7 @@ class Artifacts(Sink):
         arrays = self.arrays(exp)
         results = self.evaluation.results if self.evaluation is not None else {}
         self.summary = {"status": status, **summaries.summarize(arrays, exp.t, self.runs), **results,
-                        "config": self.describe}
+                        "config": self.describe, **({"code": self.code} if self.code is not None else {})}
         errors = []
         for write in (lambda: write_json(self.out_dir / SUMMARY, self.summary), lambda: self.save_metrics(exp)):
             try:

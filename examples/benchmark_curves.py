@@ -116,8 +116,11 @@ def read_kept(spec: str) -> dict[str, dict]:
     if not isinstance(rows, dict):
         raise ValueError(f"{path}: expected an object of rows by label (a --json output), got {type(rows).__name__}")
     for label, r in rows.items():
-        need = ("runs", "steps", "mean", "sd") + (("final_step", "final_sd") if "final_mean" in r else ())
-        missing = [k for k in need if k not in r] if isinstance(r, dict) else list(need)
+        need = ("runs", "steps", "mean", "sd")
+        if not isinstance(r, dict):
+            raise ValueError(f"{path}: row {label!r} is a {type(r).__name__}, expected an object with {list(need)}")
+        need += ("final_step", "final_sd") if "final_mean" in r else ()
+        missing = [k for k in need if k not in r]
         if missing:
             raise ValueError(f"{path}: row {label!r} lacks {missing} (expected a --json output of this script)")
     if only:

@@ -340,6 +340,9 @@ def test_benchmark_curves_draws_kept_rows_beside_new_blocks_and_refuses_a_label_
                                                          "final_mean": 0.5}}))
     with pytest.raises(ValueError, match=r"bad.json: row 'x' lacks \['final_step', 'final_sd'\]"):
         module.main(["--kept", str(tmp_path / "bad.json")])
+    (tmp_path / "int.json").write_text(json.dumps({"x": 5}))
+    with pytest.raises(ValueError, match=r"int.json: row 'x' is a int, expected an object with \['runs'"):
+        module.main(["--kept", str(tmp_path / "int.json")])
     (tmp_path / "list.json").write_text("[1, 2]")
     with pytest.raises(ValueError, match="expected an object of rows by label"):
         module.main(["--kept", str(tmp_path / "list.json")])

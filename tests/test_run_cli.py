@@ -99,6 +99,8 @@ def test_code_version_names_the_commit_of_a_git_checkout_and_null_elsewhere(tmp_
     assert code_version(tmp_path) == {"version": __version__, "commit": head, "dirty": False}
     (tmp_path / "a.txt").write_text("2")
     assert code_version(tmp_path)["dirty"] is True
+    (tmp_path / ".venv").mkdir()  # an installed copy inside a checkout: none of its files tracked
+    assert code_version(tmp_path / ".venv")["commit"] is None
 
 
 def test_tensorboard_scalars_are_per_step_means_over_runs(fig1a_run):

@@ -129,7 +129,8 @@ def code_version(where: Path | None = None) -> dict[str, Any]:
 
     A refactor that only reorders floating-point sums changes every later bit of a deep run, so a result
     can be repeated exactly only at the commit that made it. ``commit`` and ``dirty`` (tracked files
-    changed since it) are null where the package is not in a git work tree or git cannot be run.
+    changed since it) are null where the package's own files are not tracked by a git work tree (an
+    installed copy, even one inside a checkout's ignored virtual environment) or git cannot be run.
     """
     from torchparam import __version__
 
@@ -142,7 +143,8 @@ def code_version(where: Path | None = None) -> dict[str, Any]:
             return None
         return done.stdout.strip() if done.returncode == 0 else None
 
-    commit = git("rev-parse", "--verify", "HEAD")
+    tracked = git("ls-files", "--error-unmatch", ".") is not None  # some file here is in the work tree's index
+    commit = git("rev-parse", "--verify", "HEAD") if tracked else None
     status = git("status", "--porcelain", "--untracked-files=no") if commit else None
     return {"version": __version__, "commit": commit, "dirty": None if status is None else bool(status)}
 

@@ -150,6 +150,6 @@ def test_summarize_of_a_keep_mean_run_s_metrics_equals_its_summary_json(tmp_path
     written = json.loads((tmp_path / "summary.json").read_text())
     with np.load(tmp_path / "metrics.npz") as data:
         arrays = dict(data)
-    expected = {k: v for k, v in written.items() if k not in ("status", "config")}
+    expected = {k: v for k, v in written.items() if k not in ("status", "config", "code")}
     assert summarize(arrays, written["steps_done"], written["config"]["runs"]) == expected
     assert len(expected["phases"]) == 2 and expected["runs"] == 3

@@ -183,7 +183,7 @@ def phase_rows(means: RunMeans, bounds: Sequence[int], optimal_action: np.ndarra
 def summarize(arrays: Mapping[str, np.ndarray], steps_done: int, runs: int) -> dict[str, Any]:
     """Headline numbers: mean of the headline metric per schedule phase and overall, with sd over runs.
 
-    This is ``summary.json`` without ``"status"`` and ``"config"`` (the app adds those). Episodic tasks
+    This is ``summary.json`` without ``"status"``, ``"config"`` and ``"code"`` (the app adds those). Episodic tasks
     (``episode_return`` recorded) report the mean return of the episodes that ended; multi-context
     tasks (``context`` recorded, every run kept) add the mean per context; runs of a run-axis sweep
     (``sweep_*`` recorded) are grouped by their values. The sd is numpy's (ddof=0) over per-run means.

@@ -102,6 +102,17 @@ def test_a_composed_explorer_builds_its_class(name, schema):
     assert type(explorer) is target_of(schema)
 
 
+def test_the_goal_preset_explores_with_meta_episode():
+    """docs/BENCHMARKS.md's ten full-budget runs of 0.786 ran `experiment=bench_goal explorer=meta_episode`."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        preset = compose("config", overrides=["experiment=bench_goal"])
+        named = compose("config", overrides=["experiment=bench_goal", "explorer=meta_episode"])
+        earlier = compose("config", overrides=["experiment=bench_goal", "explorer=epsilon_ou_steps"])
+    assert OmegaConf.to_container(preset, resolve=True) == OmegaConf.to_container(named, resolve=True)
+    assert preset.explorer.signal == "episode" and preset.explorer.reading == "direct"
+    assert OmegaConf.to_container(earlier.explorer) != OmegaConf.to_container(preset.explorer)
+
+
 def test_meta_episode_is_the_episodic_meta_command_of_the_goal_benchmarks():
     """docs/BENCHMARKS.md's Goal blocks ran the long form; the variant must be the same explorer."""
     long_form = ["explorer=meta", "explorer.signal=episode", "explorer.reading=direct", "explorer.sigma_max=0.5",

@@ -1,5 +1,6 @@
 # @package _global_
-# The library's best agent on Robot Soccer Goal: multi-pass P-DQN with MP-DQN's Goal settings
+# The library's best agent on Robot Soccer Goal: multi-pass P-DQN with MP-DQN's Goal settings, explored by
+# the paper's meta-learning reading episode returns (explorer=meta_episode)
 # (cycraig/MP-DQN run_goal_pdqn.py: gamma 0.95, replay 20,000, learning from 128 transitions, Q lr 1e-3,
 # clip 1, 256 hidden units, rewards / 50, the 17 scaled features), learned from scratch, with an actor
 # learning rate 10x MP-DQN's, the actor's search among 16 draws around its parameters (weighted 10), TD3's target
@@ -12,9 +13,12 @@
 defaults:
   - override /env: gym
   - override /agent: pdqn
-  - override /explorer: epsilon_ou_steps   # epsilon over 100,000 steps, uniform parameters on random choices:
-                                           # from scratch the actor's middle-of-range kick-to (20, 20) leaves
-                                           # the pitch, and a schedule in episodes ends after ~1000 steps
+  - override /explorer: meta_episode   # the paper's meta-learning of beta and sigma on episode returns:
+                                       # ten runs (seeds 23000-25000), 300,000 steps, 0.786 +- 0.032 against
+                                       # 0.773 +- 0.049 for epsilon-greedy (explorer=epsilon_ou_steps, the
+                                       # explorer of the earlier preset: seeds 14000-19000), level at the end with a smaller
+                                       # spread, ahead early (10 paired runs of seed 21000 at 25,000 steps:
+                                       # 0.559 against 0.268); docs/BENCHMARKS.md
 
 env:
   id: torchparam/Goal-v0

@@ -159,15 +159,17 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")
     args = parser.parse_args(argv)
     rows: dict[str, dict] = {}
+
+    def claim(label: str, source: str) -> None:
+        if label in rows:
+            raise ValueError(f"{source}: label {label!r} is already drawn; expected each label once")
+
     for path in args.kept:
         for label, r in read_kept(path).items():
-            if label in rows:
-                raise ValueError(f"--kept {path}: label {label!r} is already drawn; expected each label once")
+            claim(label, f"--kept {path}")
             rows[label] = r
     for label, dirs in args.blocks:
-        if label in rows:
-            raise ValueError(f"{label}={','.join(map(str, dirs))}: label {label!r} is already drawn; "
-                             "expected each label once")
+        claim(label, f"{label}={','.join(map(str, dirs))}")
         rows[label] = pool([read_curve(d, args.metric) for d in dirs], label).row()
     if not rows:
         parser.error("expected at least one LABEL=RUN_DIR block or --kept FILE.json")

@@ -9,6 +9,7 @@
 # published protocol (hand-crafted starting actor, its own exploration, its actor learning rate, no search,
 # no smoothing, uniform replay):
 #   python -m torchparam.run experiment=bench_goal agent.prior=mpdqn_goal explorer=epsilon_ou agent.lr_actor=0.00001 agent.actor_search=0 agent.target_noise=0 agent.target_noise_final=null agent.prioritized=false
+# The preset itself, 3 runs of seed 0:
 #   python -m torchparam.run experiment=bench_goal runs=3 seed=0
 defaults:
   - override /env: gym
@@ -43,7 +44,8 @@ agent:
                      # (docs/BENCHMARKS.md)
   target_noise_final: 0.05       # and narrowed to 0.05 over the first 200,000 updates (one a step after the
   target_noise_updates: 200000   # first 128): ten held-out runs (seeds 14000-19000), 300,000 steps, 0.773 +- 0.049
-                                 # against 0.741 +- 0.076 for the ten without (docs/BENCHMARKS.md)
+                                 # against 0.741 +- 0.076 for the ten without (docs/BENCHMARKS.md); the evidence
+                                 # of these two keys was gathered with explorer=epsilon_ou_steps
   prioritized: true  # the few early goals are replayed more; seed 1000, 3 runs, same seed with and without:
                      # greedy return at 75,000 steps 23.2, 11.1, 27.5 with it, -7.8, -8.1, -1.0 without (docs/BENCHMARKS.md)
   tau_q: 0.1

@@ -3,8 +3,8 @@
 # m = mu (r_bar - r_bbar) (eq. 6), for episodic tasks whose reward comes at the end (Goal: -10 to +50).
 # Widths for parameters on [-1, 1] (env.rescale=true): sigma in (0, 0.5], G(0) = 0.3, F = 20 m + 20,
 # mu 0.5, set from the scale of Goal's returns and meta_state's sigma, not tuned. On Goal (docs/BENCHMARKS.md):
-# 0.746 +- 0.015 at 75,000 steps (held-out seed 21000, 3 runs), 0.786 +- 0.032 at 300,000 (seeds 23000-25000,
-# 10 runs; the preset's epsilon-greedy 0.773 +- 0.049).
+# 0.722 +- 0.030 at 75,000 steps (held-out seed 21000, 10 runs), 0.786 +- 0.032 at 300,000 (seeds 23000-25000,
+# 10 runs; the earlier preset's epsilon-greedy, explorer=epsilon_ou_steps, 0.773 +- 0.049).
 # A variant of explorer=meta (VARIANTS in torchparam/config.py): the same schema, seven values changed.
 defaults:
   - meta_schema

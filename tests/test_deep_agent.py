@@ -157,3 +157,20 @@ def test_the_policy_state_is_the_greedy_policy_and_goes_back_exactly():
         agent.load_policy_state({**kept, "q.out.bias": torch.zeros(1, 3)})
     with pytest.raises(ConfigError, match=r"\['q.extra'\] are not weights of this agent"):
         agent.load_policy_state({**kept, "q.extra": torch.zeros(1)})
+
+
+def test_the_logged_td_error_is_in_the_learners_units():
+    """With ``agent.reward_scale`` Q learns r * scale; the logged delta is r * scale + gamma max Q' - Q(s, a)."""
+    exp = platform_experiment("agent.reward_scale=0.5", "agent.learning_starts=1000")  # no update: nets stay put
+    agent, lr = exp.agent, exp.agent.learner
+    obs = exp.env.reset(torch.Generator().manual_seed(0))
+    next_obs = obs.flip(0)
+    decision, theta = agent.act(obs, exp.explorer, torch.Generator().manual_seed(1))
+    q, _, _ = agent._decide(obs)
+    q_next, _, _ = agent._decide(next_obs)
+    reward, terminated = torch.tensor([2.0, -4.0]), torch.tensor([False, True])
+    expected = [0.5 * 2.0 + 0.9 * q_next[0].max().item() - q[0, decision.action.action[0]].item(),
+                0.5 * -4.0 - q[1, decision.action.action[1]].item()]
+    update = agent.update(obs, decision.action, reward, next_obs, terminated, theta=theta)
+    assert lr.gamma == 0.9 and lr.updates == 0
+    assert update.td_error.tolist() == pytest.approx(expected, abs=1e-5)

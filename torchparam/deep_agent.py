@@ -113,13 +113,14 @@ class PDQNAgent(nn.Module):
         """Store the transition, make the minibatch updates; the executed action's TD error and values, for logs."""
         truncated = torch.zeros_like(terminated) if truncated is None else truncated
         lr = self.learner
+        # Q is learned on the scaled reward, so the logged TD error is computed on it too (the learner's units)
+        learned = reward * self.reward_scale if self.reward_scale != 1.0 else reward
         with torch.no_grad():
             q, _ = self._scratch if self._scratch is not None else self._decide(obs)[:2]
             q_sa = q[run_index(reward.shape[0], reward.device), action.action]
             s_next = lr.to_nets(lr.scale_obs(next_obs))
             next_q = lr.from_nets(lr.q_values(lr.q, s_next, lr.actor(s_next))).amax(-1)
-            td = reward + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
-        learned = reward * self.reward_scale if self.reward_scale != 1.0 else reward
+            td = learned + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
         lr.observe(Experience(obs, action.action, action.param, learned, next_obs, terminated, truncated))
         with torch.enable_grad():
             lr.update(self._generator)

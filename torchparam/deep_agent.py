@@ -13,7 +13,7 @@ from torchparam.agent import Update
 from torchparam.checks import Number, number
 from torchparam.errors import ConfigError
 from torchparam.explore.base import Decision, ExplorationModule
-from torchparam.functional import run_index
+from torchparam.functional import run_index, td_error
 from torchparam.learners import Experience, PDQNLearner, priors
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -120,7 +120,7 @@ class PDQNAgent(nn.Module):
             q_sa = q[run_index(reward.shape[0], reward.device), action.action]
             s_next = lr.to_nets(lr.scale_obs(next_obs))
             next_q = lr.from_nets(lr.q_values(lr.q, s_next, lr.actor(s_next))).amax(-1)
-            td = learned + lr.gamma * torch.where(terminated, torch.zeros_like(next_q), next_q) - q_sa
+            td = td_error(learned, q_sa, next_q, terminated, lr.gamma)
         lr.observe(Experience(obs, action.action, action.param, learned, next_obs, terminated, truncated))
         with torch.enable_grad():
             lr.update(self._generator)

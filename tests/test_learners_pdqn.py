@@ -452,6 +452,57 @@ def test_target_noise_schedule_moves_the_width_linearly_then_holds():
     assert _learner(2, target_noise=0.4).current_target_noise() == 0.4  # no schedule: constant
 
 
+def test_learning_rate_schedule_moves_both_rates_linearly_then_holds():
+    """``lr_final_factor`` 0.25 from update 10 over 20: factor 1 until 10, 0.625 at 20, 0.25 from 30 on."""
+    learner = _learner(2, lr_final_factor=0.25, lr_decay_start=10, lr_decay_updates=20)
+    factors = {}
+    for updates in (0, 10, 20, 30, 100):
+        learner.updates = updates
+        factors[updates] = learner.current_lr_factor()
+    assert factors == pytest.approx({0: 1.0, 10: 1.0, 20: 0.625, 30: 0.25, 100: 0.25})
+    assert _learner(2).current_lr_factor() == 1.0
+    learner.updates = 20  # a checkpoint carries the update count, so a resumed run continues the schedule
+    resumed = _learner(2, lr_final_factor=0.25, lr_decay_start=10, lr_decay_updates=20)
+    resumed.load_state_dict(learner.state_dict())
+    assert resumed.current_lr_factor() == pytest.approx(0.625)
+
+
+def test_learning_rate_schedule_sets_the_rate_each_update_uses():
+    """After 29 updates (factor 0.325 at the 29th), the next one steps at 0.2875 x the rates: the same weights
+    as a fixed-rate copy set to those rates by hand (SGD: a step is rate x gradient)."""
+    scheduled = _learner(2, optimizer="sgd", lr_final_factor=0.25, lr_decay_start=10, lr_decay_updates=20)
+    _train(scheduled, PeakTask(2), 60)  # updates from the 32nd transition on: 29 of them
+    assert scheduled.updates == 29
+    assert scheduled.q_optimizer.param_groups[0]["lr"] == pytest.approx(3e-3 * 0.325)
+    assert scheduled.actor_optimizer.param_groups[0]["lr"] == pytest.approx(3e-3 * 0.325)
+    by_hand = copy.deepcopy(scheduled)
+    by_hand.lr_final_factor = None
+    for optimizer in (by_hand.q_optimizer, by_hand.actor_optimizer):
+        optimizer.param_groups[0]["lr"] = 3e-3 * 0.2875
+    stale = copy.deepcopy(by_hand)  # the rate left where it was moves the weights elsewhere: the check can fail
+    for optimizer in (stale.q_optimizer, stale.actor_optimizer):
+        optimizer.param_groups[0]["lr"] = 3e-3 * 0.325
+    for learner in (scheduled, by_hand, stale):
+        learner.update(torch.Generator().manual_seed(5))
+    for mine, theirs in zip(scheduled.parameters(), by_hand.parameters()):
+        torch.testing.assert_close(mine, theirs, rtol=0, atol=1e-7)
+    assert max((mine - theirs).abs().max().item() for mine, theirs in zip(scheduled.parameters(),
+                                                                        stale.parameters())) > 1e-6
+    fixed = _learner(2, optimizer="sgd")
+    _train(fixed, PeakTask(2), 60)
+    assert fixed.q_optimizer.param_groups[0]["lr"] == 3e-3  # no schedule: the rates are never touched
+
+
+def test_learning_rate_schedule_needs_a_length_and_a_factor_at_least_zero():
+    space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+    with pytest.raises(ConfigError, match="lr_decay_updates: expected a positive number .*, got 0"):
+        PDQNLearner(1, 2, space, lr_final_factor=0.1)
+    with pytest.raises(ConfigError, match="lr_final_factor must be .*, got -0.5"):
+        PDQNLearner(1, 2, space, lr_final_factor=-0.5, lr_decay_updates=10)
+    with pytest.raises(ConfigError, match="lr_decay_start must be .*, got -1"):
+        PDQNLearner(1, 2, space, lr_final_factor=0.1, lr_decay_start=-1, lr_decay_updates=10)
+
+
 def test_target_noise_schedule_needs_a_length():
     space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
     with pytest.raises(ConfigError, match="target_noise_updates: expected a positive number .*, got 0"):

@@ -149,6 +149,9 @@ class PDQNAgentConfig:
     beta: float = 0.0  # weight of the Monte-Carlo return in the target (MP-DQN's mix)
     lr_q: float = 0.001
     lr_actor: float = 0.0001
+    lr_final_factor: float | None = None  # a number f: both rates fall linearly to f x theirs (null: fixed rates)
+    lr_decay_start: int = 0  # from this update
+    lr_decay_updates: int = 0  # over this many updates (about steps, with update_every 1)
     optimizer: str = "adam"  # adam or sgd
     loss: str = "mse"  # mse or huber
     target_update: str = "polyak"  # polyak (tau_q, tau_actor) or hard (every target_period updates)

@@ -84,6 +84,12 @@ class PDQNLearner(nn.Module):
         n_step: n of the n-step targets (1: one-step).
         beta: weight of the Monte-Carlo return in the target (0: bootstrapped only).
         lr_q, lr_actor: learning rates.
+        lr_final_factor: None keeps both rates fixed; a number f moves both linearly to f times their
+            starting value between update ``lr_decay_start`` and ``lr_decay_start + lr_decay_updates``, then
+            holds them there: a deep policy that is still moving at the end of its budget is the one reported,
+            and a smaller late step lets Q and the actor settle instead of drifting off a policy that worked.
+        lr_decay_start, lr_decay_updates: where that fall starts and how long it lasts, in updates
+            (counted in checkpoints, so a resumed run continues the schedule).
         optimizer: ``adam`` or ``sgd``.
         loss: ``mse`` (MP-DQN) or ``huber``.
         target_update: ``polyak`` (``tau_q``, ``tau_actor``) or ``hard`` (copies every ``target_period`` updates).
@@ -156,7 +162,8 @@ class PDQNLearner(nn.Module):
                  multipass: bool = True, gamma: float = 0.9, batch_size: int = 128, replay_capacity: int = 10_000,
                  learning_starts: int = 500, updates_per_step: int = 1, update_every: int = 1, n_step: int = 1,
                  beta: float = 0.0,
-                 lr_q: float = 1e-3, lr_actor: float = 1e-4, optimizer: Literal["adam", "sgd"] = "adam",
+                 lr_q: float = 1e-3, lr_actor: float = 1e-4, lr_final_factor: float | None = None,
+                 lr_decay_start: int = 0, lr_decay_updates: int = 0, optimizer: Literal["adam", "sgd"] = "adam",
                  loss: Literal["mse", "huber"] = "mse", target_update: Literal["polyak", "hard"] = "polyak",
                  tau_q: float = 0.1, tau_actor: float = 0.001, target_period: int = 1000, clip_grad: float = 10.0,
                  actor_rule: Literal["pdqn", "cacla"] = "pdqn", actor_search: int = 0,
@@ -266,6 +273,13 @@ class PDQNLearner(nn.Module):
                 p_.requires_grad_(False)
         opt = choice("optimizer", optimizer, OPTIMIZERS)
         lr_q, lr_actor = number("lr_q", lr_q, gt=0), number("lr_actor", lr_actor, gt=0)
+        self.lr_q, self.lr_actor = lr_q, lr_actor
+        self.lr_final_factor = None if lr_final_factor is None else number("lr_final_factor", lr_final_factor, ge=0)
+        self.lr_decay_start = integer("lr_decay_start", lr_decay_start, ge=0)
+        self.lr_decay_updates = integer("lr_decay_updates", lr_decay_updates, ge=0)
+        if self.lr_final_factor is not None and self.lr_decay_updates < 1:
+            raise ConfigError("lr_decay_updates: expected a positive number of updates with lr_final_factor set "
+                              f"(lr_final_factor={self.lr_final_factor}), got {self.lr_decay_updates}")
         make = ((lambda ps, lr: torch.optim.Adam(ps, lr=lr, foreach=True)) if opt == "adam"
                 else (lambda ps, lr: torch.optim.SGD(ps, lr=lr, foreach=True)))
         self.q_optimizer = make(list(self.q.parameters()), lr_q)
@@ -388,6 +402,12 @@ class PDQNLearner(nn.Module):
             target = bootstrapped_target(b.reward, b.discount, self.next_values(b.next_obs, generator))
             if self.beta > 0:
                 target = mixed_target(b.mc_return, target, self.beta, b.mc_valid)
+        if self.lr_final_factor is not None:  # no schedule: the optimisers' rates are never touched
+            factor = self.current_lr_factor()
+            for optimizer, rate in ((self.q_optimizer, self.lr_q), (self.q2_optimizer, self.lr_q),
+                                    (self.actor_optimizer, self.lr_actor)):
+                for group in () if optimizer is None else optimizer.param_groups:
+                    group["lr"] = rate * factor
         per_run, q_sa, q_norm = self._fit_q(self.q, self.q_optimizer, b, target)
         if self.q2 is not None and self.q2_optimizer is not None:
             self._fit_q(self.q2, self.q2_optimizer, b, target)
@@ -446,6 +466,13 @@ class PDQNLearner(nn.Module):
             return self.target_noise
         done = min(1.0, self.updates / self.target_noise_updates)
         return self.target_noise + (self.target_noise_final - self.target_noise) * done
+
+    def current_lr_factor(self) -> float:
+        """The factor on both learning rates at this update: 1, or the point of ``lr_final_factor``'s schedule."""
+        if self.lr_final_factor is None:
+            return 1.0
+        done = min(1.0, max(0.0, (self.updates - self.lr_decay_start) / self.lr_decay_updates))
+        return 1.0 + (self.lr_final_factor - 1.0) * done
 
     @torch.no_grad()
     def next_values(self, next_obs: Tensor, generator: torch.Generator | None = None) -> Tensor:

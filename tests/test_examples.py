@@ -1,6 +1,7 @@
 """The examples run: a custom Gymnasium environment and a custom ExplorationModule under the library."""
 
 import argparse
+import copy
 import importlib.util
 import json
 import math
@@ -120,6 +121,43 @@ def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
     assert len(shares) == 2  # the preset searches, its direction weighted 10
     for grad, search, cosine in shares:
         assert float(grad) >= 0 and float(search) >= 0 and -1 <= float(cosine) <= 1
+
+
+def test_target_policy_plays_the_online_and_averaged_networks_of_a_checkpointed_run(tmp_path):
+    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
+        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={tmp_path}")
+    out = run("examples/target_policy.py", str(tmp_path), "--episodes", "3")
+    assert f"{tmp_path} at step 200: 3 greedy episodes per run and policy, seed 0" in out
+    scores = {name: [float(v) for v in values.split(", ")] for name, values in
+              re.findall(r"^\s*(online|target|target actor): success per run \[(.*)\], mean \S+$", out, re.MULTILINE)}
+    assert set(scores) == {"online", "target", "target actor"}
+    assert all(len(v) == 2 and all(0 <= x <= 1 for x in v) for v in scores.values())
+    diff = re.search(r"^target minus online: \[(.*)\], mean (\S+)$", out, re.MULTILINE).groups()
+    want = np.subtract(scores["target"], scores["online"])
+    np.testing.assert_allclose([float(v) for v in diff[0].split(", ")], want.round(3), atol=1e-9)
+
+
+def test_target_policy_swaps_in_the_target_networks_and_leaves_the_learner_alone():
+    from torchparam.learners import PDQNLearner
+
+    policy = load("target_policy")
+    learner = PDQNLearner(2, 3, ParamActionSpace.uniform(3, 1, -1.0, 1.0), hidden=(8,), actor_hidden=(8,),
+                          generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():  # targets apart from the online networks, as after training
+        for p in [*learner.q_target.parameters(), *learner.actor_target.parameters()]:
+            p.add_(1.0)
+    before = copy.deepcopy(learner.state_dict())
+    played = policy.policies(learner)
+    assert played["online"] is learner
+    for name, q_from, actor_from in (("target", learner.q_target, learner.actor_target),
+                                     ("target actor", learner.q, learner.actor_target)):
+        for mine, want in zip(played[name].q.parameters(), q_from.parameters()):
+            assert torch.equal(mine, want)
+        for mine, want in zip(played[name].actor.parameters(), actor_from.parameters()):
+            assert torch.equal(mine, want)
+    for key, value in learner.state_dict().items():
+        if isinstance(value, torch.Tensor):  # the extra state (update count, optimisers) is not a tensor
+            assert torch.equal(value, before[key]), key
 
 
 def test_actor_gap_ascent_shares_are_the_update_s_two_terms():

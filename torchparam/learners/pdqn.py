@@ -87,7 +87,8 @@ class PDQNLearner(nn.Module):
         lr_final_factor: None keeps both rates fixed; a number f moves both linearly to f times their
             starting value between update ``lr_decay_start`` and ``lr_decay_start + lr_decay_updates``, then
             holds them there: a deep policy that is still moving at the end of its budget is the one reported,
-            and a smaller late step lets Q and the actor settle instead of drifting off a policy that worked.
+            and a smaller late step may let Q and the actor settle instead of drifting off a policy that worked
+            (on Goal it cost more than it kept: docs/BENCHMARKS.md).
         lr_decay_start, lr_decay_updates: where that fall starts and how long it lasts, in updates
             (counted in checkpoints, so a resumed run continues the schedule).
         optimizer: ``adam`` or ``sgd``.

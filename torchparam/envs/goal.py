@@ -412,18 +412,16 @@ class GoalEnv(gymnasium.Env):
     def _accelerate(self, body: _Body, power: float, theta: float) -> None:
         """Push ``body`` with ``power`` along ``theta``, with the reference's direction and velocity noise."""
         # the reference's rng.uniform(-a, a) and rng.uniform(-a, a, size=2), computed as numpy computes
-        # them (-a + (a - -a) * next_double: the same numbers from the same stream) at a third of the cost
-        draw = self.np_random.random
+        # them (-a + (a - -a) * next_double: the same numbers from the same stream) at a third of the cost;
+        # the three doubles in one call: random(3) is random() then random(2), draw for draw
+        unit = self.np_random.random(3).tolist()
         low = -body.rand
-        theta = (1 + (low + (body.rand - low) * draw())) * theta
+        theta = (1 + (low + (body.rand - low) * unit[0])) * theta
         spread = body.rand * _norm(body.vx, body.vy)
         low = -spread
-        unit = draw(2)
         rate = float(power) * body.power_rate
-        ax = _clip(rate * float(np.cos(theta)) + (low + (spread - low) * float(unit[0])), -body.accel_max,
-                   body.accel_max)
-        ay = _clip(rate * float(np.sin(theta)) + (low + (spread - low) * float(unit[1])), -body.accel_max,
-                   body.accel_max)
+        ax = _clip(rate * float(np.cos(theta)) + (low + (spread - low) * unit[1]), -body.accel_max, body.accel_max)
+        ay = _clip(rate * float(np.sin(theta)) + (low + (spread - low) * unit[2]), -body.accel_max, body.accel_max)
         body.vx = _clip(body.vx + ax, -body.speed_max, body.speed_max)
         body.vy = _clip(body.vy + ay, -body.speed_max, body.speed_max)
 

@@ -134,7 +134,8 @@ def test_target_policy_plays_the_online_and_averaged_networks_of_a_checkpointed_
     assert all(len(v) == 2 and all(0 <= x <= 1 for x in v) for v in scores.values())
     diff = re.search(r"^target minus online: \[(.*)\], mean (\S+)$", out, re.MULTILINE).groups()
     want = np.subtract(scores["target"], scores["online"])
-    np.testing.assert_allclose([float(v) for v in diff[0].split(", ")], want.round(3), atol=1e-9)
+    # the printed scores and difference are each rounded to 3 places: they agree to one unit of the last
+    np.testing.assert_allclose([float(v) for v in diff[0].split(", ")], want, atol=1.5e-3)
 
 
 def test_target_policy_swaps_in_the_target_networks_and_leaves_the_learner_alone():

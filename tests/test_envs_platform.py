@@ -385,7 +385,7 @@ def test_batched_matches_gym_env_exactly_under_identical_noise(monkeypatch):
 
 
 def test_batched_runs_equal_independent_single_runs_without_noise():
-    runs, steps = 6, 12
+    runs, steps = 4, 10
     g = torch.Generator().manual_seed(5)
     kinds = torch.randint(0, 3, (steps, runs), generator=g)
     batched = BatchedPlatform(runs, noise=False)

@@ -245,11 +245,14 @@ def test_keep_best_is_refused_without_a_curve_or_without_weights_to_keep():
 
 
 def test_the_cli_keeps_the_best_policy_of_a_deep_agent(tmp_path):
+    from torchparam.checkpoint import load_checkpoint
     from torchparam.evaluate import load_best_policy
 
     # the native Platform (a Gymnasium environment cannot be checkpointed, so its resumed runs start new episodes)
-    settings = ["agent=pdqn", "env=platform", "runs=2", "seed=5", "agent.learning_starts=32", "agent.batch_size=32",
-                "evaluate.every=50", "evaluate.episodes=3", "evaluate.final_episodes=5", "evaluate.keep_best=true"]
+    # (kept small: the native Platform's sub-steps are slow at two runs; seed 6 puts one run's best before the
+    # last point and the other's at it)
+    settings = ["agent=pdqn", "env=platform", "runs=2", "seed=6", "agent.learning_starts=16", "agent.batch_size=16",
+                "evaluate.every=30", "evaluate.episodes=2", "evaluate.final_episodes=3", "evaluate.keep_best=true"]
 
     def run(out, *extra):
         res = subprocess.run([sys.executable, "-m", "torchparam.run", f"hydra.run.dir={out}", *extra],
@@ -257,19 +260,26 @@ def test_the_cli_keeps_the_best_policy_of_a_deep_agent(tmp_path):
         assert res.returncode == 0, res.stderr
         return json.loads((out / "summary.json").read_text())
 
-    s = run(tmp_path / "whole", *settings, "steps=150")
+    s = run(tmp_path / "whole", *settings, "steps=90")
     d = np.load(tmp_path / "whole" / "metrics.npz")
     score = d["eval_greedy_return"]  # [R, 3] (no success_return: by return): each run's earliest maximum
     assert s["best_step_per_run"] == [int(d["eval_step"][np.argmax(row)]) for row in score]
+    assert 30 in s["best_step_per_run"] and 90 in s["best_step_per_run"]  # both cases below are exercised
     assert "best_greedy_success" not in s and len(set(score.ravel().tolist())) > 2  # the points do differ
-    for r, step in enumerate(s["best_step_per_run"]):  # a best at the last point is the last policy: same scores
-        if step == 150:
-            assert s["best_greedy_return_per_run"][r] == s["final_greedy_return_per_run"][r]
     state = load_best_policy(tmp_path / "whole" / "metrics.npz")
     assert {k.split(".")[0] for k in state} == {"q", "actor"} and all(v.shape[0] == 2 for v in state.values())
-    # stopped at 100 and resumed to 150: the same best, the same scores
-    run(tmp_path / "part", *settings, "steps=100")
-    resumed = run(tmp_path / "rest", f"resume={tmp_path / 'part'}", "steps=150")
+    # a best at the last point keeps the last policy, one before it another: run by run, against the weights
+    # the checkpoint holds at the end (the scores could not say it: the native Platform's runs draw their
+    # noise from one generator for as many sub-steps as the longest run needs, so a run's episodes depend on
+    # the other runs' policies)
+    last = load_checkpoint(tmp_path / "whole" / "checkpoint.pt")["agent"]["learner"]
+    learned = [k for k in state if not k.startswith("actor.pass_")]  # the passthrough is fixed
+    for r, step in enumerate(s["best_step_per_run"]):
+        same = [torch.equal(state[k][r], last[k][r]) for k in learned]
+        assert all(same) if step == 90 else not any(same), (r, step)
+    # stopped at 60 and resumed to 90: the same best, the same scores
+    run(tmp_path / "part", *settings, "steps=60")
+    resumed = run(tmp_path / "rest", f"resume={tmp_path / 'part'}", "steps=90")
     for key in ("best_step_per_run", "best_greedy_return_per_run", "final_greedy_return_per_run"):
         assert resumed[key] == s[key], key
     again = load_best_policy(tmp_path / "rest" / "metrics.npz")

@@ -38,6 +38,16 @@ def run(*args):
     return res.stdout
 
 
+@pytest.fixture(scope="module")
+def goal_run(tmp_path_factory):
+    """One checkpointed ``experiment=bench_goal`` training of 2 runs x 200 steps, read (never written) by the
+    diagnostic examples' tests: one training for all of them."""
+    out = tmp_path_factory.mktemp("goal_run")
+    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
+        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={out}")
+    return out
+
+
 def test_custom_env_passes_gymnasium_check_env():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # check_env warns about float32 bounds precision; only errors matter
@@ -99,11 +109,9 @@ def test_custom_explorer_runs_and_sweeps_from_the_command_line_on_hydras_search_
     assert res.returncode == 2 and "sweep.explorer.counts: not a per-run hyper-parameter" in res.stderr
 
 
-def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
-    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
-        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={tmp_path}")
-    out = run("examples/actor_gap.py", str(tmp_path), "--episodes", "3", "--draws", "8")
-    assert f"{tmp_path} at step 200: 3 greedy episodes per run, 8 draws per state" in out
+def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(goal_run):
+    out = run("examples/actor_gap.py", str(goal_run), "--episodes", "3", "--draws", "8")
+    assert f"{goal_run} at step 200: 3 greedy episodes per run, 8 draws per state" in out
     lines = [line for line in out.splitlines() if line.startswith("run ")]
     assert len(lines) == 2
     for r, line in enumerate(lines):
@@ -123,11 +131,9 @@ def test_actor_gap_diagnoses_a_checkpointed_pdqn_run(tmp_path):
         assert float(grad) >= 0 and float(search) >= 0 and -1 <= float(cosine) <= 1
 
 
-def test_target_policy_plays_the_online_and_averaged_networks_of_a_checkpointed_run(tmp_path):
-    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
-        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={tmp_path}")
-    out = run("examples/target_policy.py", str(tmp_path), "--episodes", "3")
-    assert f"{tmp_path} at step 200: 3 greedy episodes per run and policy, seed 0" in out
+def test_target_policy_plays_the_online_and_averaged_networks_of_a_checkpointed_run(goal_run):
+    out = run("examples/target_policy.py", str(goal_run), "--episodes", "3")
+    assert f"{goal_run} at step 200: 3 greedy episodes per run and policy, seed 0" in out
     scores = {name: [float(v) for v in values.split(", ")] for name, values in
               re.findall(r"^\s*(online|target|target actor): success per run \[(.*)\], mean \S+$", out, re.MULTILINE)}
     assert set(scores) == {"online", "target", "target actor"}
@@ -254,11 +260,9 @@ def test_actor_gap_play_pairs_each_first_state_q_with_the_discounted_return_that
     np.testing.assert_allclose(discounted, 0.2)
 
 
-def test_goal_outcomes_tallies_every_episode_of_a_checkpointed_goal_run(tmp_path):
-    run("-m", "torchparam.run", "experiment=bench_goal", "runs=2", "steps=200", "evaluate.every=0",
-        "evaluate.final_episodes=0", "progress=false", f"hydra.run.dir={tmp_path}")
-    out = run("examples/goal_outcomes.py", str(tmp_path), "--episodes", "20", "--bins", "3")
-    assert f"{tmp_path} at step 200: 20 greedy episodes per run" in out
+def test_goal_outcomes_tallies_every_episode_of_a_checkpointed_goal_run(goal_run):
+    out = run("examples/goal_outcomes.py", str(goal_run), "--episodes", "20", "--bins", "3")
+    assert f"{goal_run} at step 200: 20 greedy episodes per run" in out
     for r in range(2):
         shares = re.search(rf"run {r}: goal ([\d.]+).*caught ([\d.]+).*out ([\d.]+).*time_limit ([\d.]+)", out).groups()
         assert sum(map(float, shares)) == pytest.approx(1.0)

@@ -88,8 +88,10 @@ def test_code_weights_scale_the_linear_kalman_filter():
     np.testing.assert_allclose(f.cov.numpy(), P, atol=1e-9, rtol=0)
 
 
-def test_ktd_covariance_stays_positive_definite():
-    R, N, T = 64, 6, 10_000
+@pytest.mark.parametrize("T", [2_500, pytest.param(10_000, marks=pytest.mark.slow)])
+def test_ktd_covariance_stays_positive_definite(T):
+    """Float32 over a long horizon (the full 10,000 steps in the slow suite)."""
+    R, N = 64, 6
     g = torch.Generator().manual_seed(3)
     f = KalmanTD(R, N, gamma=0.9)  # code defaults, float32
     index = torch.randint(0, N, (T, R), generator=g)
@@ -98,7 +100,7 @@ def test_ktd_covariance_stays_positive_definite():
     for t in range(T):
         f.predict()
         f.update(index[t], reward[t], nxt)
-        if t % 2500 == 2499:
+        if t % 1250 == 1249:
             assert torch.allclose(f.cov, f.cov.transpose(-1, -2), atol=1e-6, rtol=0)
             assert torch.linalg.eigvalsh(f.cov.double()).min() > 0
             assert torch.isfinite(f.mean).all()

@@ -110,11 +110,13 @@ def test_a_refused_resume_leaves_the_run_as_it_was(tmp_path):
     run = tmp_path / "run"
     assert cli("runs=3", "steps=40", "figure=false", f"hydra.run.dir={run}").returncode == 0
     before = snapshot(run)
+    errors = []
     for args in (["steps=80", "explorer=meta", "runs=7"], ["steps=40"], ["steps=80", "+sweep.explorer.sigma=[1]"]):
         res = cli(f"resume={run}", *args)
         assert res.returncode == 2, res.stderr
         assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
-    assert "explorer" in cli(f"resume={run}", "steps=80", "explorer=meta").stderr
+        errors.append(res.stderr)
+    assert "explorer" in errors[0]
     assert snapshot(run) == before and not (run / "error.txt").exists()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["config"]["runs"] == 3

@@ -240,7 +240,9 @@ def test_meta_without_noise_draws_nothing():
     ("g", float("nan"), "explorer.g"), ("sigma_zero", 25.0, "explorer.sigma_zero"), ("noise", -1.0, "explorer.noise"),
     ("noise_hold", 0, "explorer.noise_hold"), ("reading", "both", "explorer.reading"),
     ("long_average", "rr", "explorer.long_average"), ("clamp", float("nan"), "explorer.clamp"),
-    ("signal", "episodes", "explorer.signal"),
+    ("signal", "episodes", "explorer.signal"), ("choice", "greedy", "explorer.choice"),
+    ("epsilon_initial", 1.5, "explorer.epsilon_initial"), ("epsilon_final", -0.1, "explorer.epsilon_final"),
+    ("epsilon_episodes", -1, "explorer.epsilon_episodes"), ("random_params", True, "explorer.choice=epsilon"),
 ])
 def test_meta_bad_values_name_the_key(key, value, match):
     with pytest.raises(ValueError, match=match):
@@ -257,3 +259,87 @@ def test_meta_config_builds_an_explorer_that_reads_integrated_rewards():
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("config", overrides=["explorer=meta", "explorer.signal=episode"])
     assert bool(build(cfg.explorer, runs=2, num_actions=6, num_params=1).episodic.all())
+
+
+# ---- choice=epsilon: MP-DQN's epsilon-greedy choice, the parameters at the meta-learned sigma
+
+
+def test_meta_epsilon_choice_anneals_per_episode_and_draws_at_the_meta_sigma():
+    """Draw for draw against a restatement: explore-or-not, the random action, the Gaussian at G(m)."""
+    space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    ex = MetaExplorer(4, 3, 1, choice="epsilon", epsilon_initial=1.0, epsilon_final=0.2, epsilon_episodes=4,
+                      reading="direct", tau1=2.0, tau2=4.0, mu=0.5, sigma_max=0.5, sigma_zero=0.1, g=3.0)
+    q = torch.tensor([[0.0, 1.0, 0.5]] * 4)
+    theta = torch.tensor([[[0.1], [0.2], [0.3]]] * 4)
+    obs = torch.ones(4, 1)
+    for episode in range(6):
+        eps = 1.0 + (0.2 - 1.0) * min(episode / 4, 1.0)  # linear in the episodes done, then flat
+        assert torch.allclose(ex.epsilon_now(), torch.full((4,), eps))
+        probs = ex(obs, q).logits.exp()
+        assert torch.allclose(probs, torch.tensor([[eps / 3, 1 - 2 * eps / 3, eps / 3]] * 4))
+        gen, mine = torch.Generator().manual_seed(episode), torch.Generator().manual_seed(episode)
+        d = ex.act(obs, q, theta, space, gen)
+        explore = torch.rand(4, generator=mine) < eps
+        random_action = torch.randint(0, 3, (4,), generator=mine)
+        action = torch.where(explore, random_action, torch.ones(4, dtype=torch.long))
+        sigma = ex.sigma_now()
+        center = theta[torch.arange(4), action]
+        param = (center + sigma[:, None] * torch.randn(4, 1, generator=mine)).clamp(-1.0, 1.0)
+        assert torch.equal(d.action.action, action) and torch.allclose(d.action.param, param)
+        assert torch.equal(d.center, center) and torch.allclose(d.sigma, sigma[:, None])
+        assert bool(torch.isinf(d.beta).all()) and torch.allclose(ex.stats()["explore/epsilon"], torch.full((4,), eps))
+        # one step of reward 1 (the width narrows as m rises), then the episode ends
+        feed(ex, [1.0] * 4)
+        feed(ex, [1.0] * 4, terminated=[True] * 4)
+    assert ex.episodes.tolist() == [6] * 4 and bool((ex.sigma_now() < 0.5).all())
+
+
+def test_meta_epsilon_random_params_are_uniform_on_the_random_choices_only():
+    space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    ex = MetaExplorer(2000, 3, 1, choice="epsilon", epsilon_initial=0.5, epsilon_final=0.5, random_params=True,
+                      sigma_max=0.5, sigma_zero=0.1)
+    q = torch.tensor([[0.0, 1.0, 0.5]]).expand(2000, 3)
+    theta = torch.full((2000, 3, 1), 0.4)
+    gen = torch.Generator().manual_seed(0)
+    d = ex.act(torch.ones(2000, 1), q, theta, space, gen)
+    mine = torch.Generator().manual_seed(0)
+    explore = torch.rand(2000, generator=mine) < 0.5
+    random_action = torch.randint(0, 3, (2000,), generator=mine)
+    assert torch.equal(d.action.action, torch.where(explore, random_action, torch.ones(2000, dtype=torch.long)))
+    greedy = d.action.param[~explore, 0]
+    assert abs(greedy.mean().item() - 0.4) < 0.02 and abs(greedy.std().item() - 0.1) < 0.01  # N(0.4, G(0)^2)
+    spread = d.action.param[explore, 0]
+    assert abs(spread.mean().item()) < 0.06 and abs(spread.std().item() - 2 / math.sqrt(12)) < 0.03  # U(-1, 1)
+
+
+def test_meta_softmax_choice_keeps_its_draws_and_counts_no_episodes():
+    """The default choice draws exactly as before the option existed (a fixed explorer at F(0), G(0))."""
+    space = ParamActionSpace.uniform(6, 1, -100, 100)
+    a, b = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    ex = MetaExplorer(2, 6, 1)
+    got = ex.act(torch.ones(2, 1), torch.arange(12.0).view(2, 6), torch.zeros(2, 6, 1), space, a)
+    from torchparam.explore import FixedExplorer
+    want = FixedExplorer(2, 6, 1, beta=5.0, sigma=19.8).act(torch.ones(2, 1), torch.arange(12.0).view(2, 6),
+                                                            torch.zeros(2, 6, 1), space, b)
+    assert torch.equal(got.action.action, want.action.action) and torch.allclose(got.action.param, want.action.param)
+    feed(ex, [1.0, 1.0], terminated=[True, True])
+    assert ex.episodes.tolist() == [0, 0] and "explore/epsilon" not in ex.stats()
+
+
+def test_meta_checkpoint_from_before_the_choice_loads_with_the_configs_epsilon():
+    old = MetaExplorer(2, 6, 1)
+    feed(old, [1.0, 2.0])
+    state = {k: v for k, v in old.state_dict().items() if k not in ("epsilon_initial", "epsilon_final", "episodes")}
+    new = MetaExplorer(2, 6, 1, choice="epsilon", epsilon_final=0.05)
+    new.load_state_dict(state)
+    assert torch.allclose(new.epsilon_final, torch.tensor([0.05, 0.05])) and new.episodes.tolist() == [0, 0]
+    assert torch.equal(new.m, old.m)
+
+
+def test_meta_epsilon_choice_from_the_command_line_config():
+    register_configs()
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("config", overrides=["explorer=meta", "explorer.choice=epsilon", "explorer.random_params=true",
+                                           "explorer.epsilon_episodes=10"])
+    ex = build(cfg.explorer, runs=2, num_actions=3, num_params=1)
+    assert ex.choice == "epsilon" and ex.random_params and ex.epsilon_episodes == 10

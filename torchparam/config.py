@@ -221,6 +221,13 @@ class MetaExplorerConfig:
     noise_hold: int = 100  # decisions each perturbation is held
     signal: str = "step"  # step (every reward, the paper) or episode (each episode's return; beyond the paper)
     clamp: float | None = 700.0
+    # the discrete choice: softmax (the paper's, at beta) or epsilon (MP-DQN's epsilon-greedy; beyond the paper:
+    # only sigma is meta-learned then)
+    choice: str = "softmax"
+    epsilon_initial: float = 1.0  # with choice=epsilon: the schedule's start,
+    epsilon_final: float = 0.01  # its end,
+    epsilon_episodes: int = 1000  # reached after this many episodes per run (0: epsilon_final throughout)
+    random_params: bool = False  # with choice=epsilon: uniform parameters on the random choices
 
 
 @dataclass

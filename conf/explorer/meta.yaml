@@ -14,6 +14,9 @@
 # long_average r) also passes but holds less: 7.3 +- 1.2 over 40 seeds.
 # signal=episode (beyond the paper) reads each episode's return at its end instead of every reward:
 # tau1 and tau2 then count episodes, for tasks like Goal whose rewards come at the end.
+# choice=epsilon (beyond the paper) chooses the discrete action epsilon-greedily as MP-DQN does (epsilon
+# from epsilon_initial to epsilon_final over epsilon_episodes episodes per run; random_params: uniform
+# parameters on the random choices) and meta-learns sigma only; the default, choice=softmax, is the paper's.
 # Defaults and what each key means: MetaExplorerConfig in torchparam/config.py (the one place they are
 # written); `python -m torchparam.run explorer=meta --cfg job` prints them composed.
 defaults:

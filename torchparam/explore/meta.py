@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchparam.checks import Choice, Number, check_buffer, register_hparams
+from torchparam.checks import Choice, Number, check_buffer, integer, register_hparams
 from torchparam.errors import ConfigError
 from torchparam.explore.base import (
     SIGMA_FLOOR,
@@ -22,14 +22,16 @@ from torchparam.functional import (
     boltzmann_logits,
     draw,
     meta_update,
+    run_index,
     sigmoid_width,
     width_shift,
 )
-from torchparam.spaces import ParamActionSpace
+from torchparam.spaces import ParamAction, ParamActionSpace
 
 READINGS = ("integrated", "direct")
 LONG_AVERAGES = ("r_bar", "r")
 SIGNALS = ("step", "episode")
+CHOICES = ("softmax", "epsilon")
 
 #: The per-run hyper-parameters the meta explorers share: the averages' time constants, the meta
 #: learning rate, F (b0, slope) and G (g, sigma_max, sigma_zero).
@@ -114,6 +116,15 @@ class MetaExplorer(ExplorationModule):
         noise_hold: decisions each perturbation is held (a positive integer).
         signal: ``"step"`` (every reward, the paper) or ``"episode"`` (each episode's return, above).
         clamp: upper bound on ``beta * Q`` (the authors' code uses 700); ``None`` disables it.
+        choice: ``"softmax"`` (the paper: the discrete action from the Boltzmann softmax at beta) or
+            ``"epsilon"`` (beyond the paper: MP-DQN's epsilon-greedy choice, epsilon falling linearly
+            from ``epsilon_initial`` to ``epsilon_final`` over each run's first ``epsilon_episodes``
+            episodes; beta is then not used, and only sigma is meta-learned). Either way the
+            parameters are drawn around the actor's with the meta-learned sigma.
+        epsilon_initial, epsilon_final: the epsilon schedule's ends, in [0, 1] (``choice="epsilon"``).
+        epsilon_episodes: episodes of the schedule (>= 0; 0: ``epsilon_final`` from the start).
+        random_params: with ``choice="epsilon"``, uniform parameters on the random choices
+            (Hausknecht & Stone 2016, as ``explorer=epsilon_ou_uniform``) instead of the Gaussian.
 
     Raises:
         ConfigError: If a value is out of range (``clamp`` must be null or > 0); the message names the config key.
@@ -132,7 +143,8 @@ class MetaExplorer(ExplorationModule):
     2.375
     """
 
-    HPARAMS = {**META_HPARAMS, "noise": Number(ge=0), "noise_hold": Number(integer=True, ge=1)}
+    HPARAMS = {**META_HPARAMS, "noise": Number(ge=0), "noise_hold": Number(integer=True, ge=1),
+               "epsilon_initial": Number(ge=0, le=1), "epsilon_final": Number(ge=0, le=1)}
     tau1: Tensor
     tau2: Tensor
     mu: Tensor
@@ -143,6 +155,9 @@ class MetaExplorer(ExplorationModule):
     sigma_zero: Tensor
     noise: Tensor
     noise_hold: Tensor
+    epsilon_initial: Tensor
+    epsilon_final: Tensor
+    episodes: Tensor
     integrated: Tensor
     filter_r: Tensor
     episodic: Tensor
@@ -158,13 +173,25 @@ class MetaExplorer(ExplorationModule):
                  tau1: float = 3.0, tau2: float = 10.0, mu: float = 0.2, b0: float = 5.0,
                  slope: float = 1.0, g: float = 3.0, sigma_max: float = 20.0, sigma_zero: float = 19.8,
                  long_average: str = "r_bar", noise: float = 0.0, noise_hold: int = 100,
-                 signal: str = "step", clamp: float | None = LOGIT_CLAMP):
+                 signal: str = "step", clamp: float | None = LOGIT_CLAMP, choice: str = "softmax",
+                 epsilon_initial: float = 1.0, epsilon_final: float = 0.01, epsilon_episodes: int = 1000,
+                 random_params: bool = False):
         super().__init__()
         check_readings(reading, long_average)
         Choice(SIGNALS)("explorer.signal", signal)
+        self.choice = Choice(CHOICES)("explorer.choice", choice)
         self.clamp = check_clamp(clamp)
         register_hparams(self, runs, "explorer", tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g,
-                         sigma_max=sigma_max, sigma_zero=sigma_zero, noise=noise, noise_hold=noise_hold)
+                         sigma_max=sigma_max, sigma_zero=sigma_zero, noise=noise, noise_hold=noise_hold,
+                         epsilon_initial=epsilon_initial, epsilon_final=epsilon_final)
+        self.epsilon_episodes = integer("explorer.epsilon_episodes", epsilon_episodes, ge=0)
+        if not isinstance(random_params, bool):
+            raise ConfigError(f"explorer.random_params must be true or false, got {random_params!r}")
+        if random_params and self.choice != "epsilon":
+            raise ConfigError("explorer.random_params draws the parameters of epsilon's random choices: it needs "
+                              f"explorer.choice=epsilon, got explorer.choice={self.choice}")
+        self.random_params = random_params
+        self.register_buffer("episodes", torch.zeros(runs, dtype=torch.long))  # counted with choice=epsilon
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
         self.register_buffer("episodic", torch.full((runs,), signal == "episode"))
@@ -176,9 +203,12 @@ class MetaExplorer(ExplorationModule):
         self.check_hparams()
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        """Checkpoints from before ``signal`` lack its two buffers: they read every step, with no return kept."""
-        for name in ("episodic", "episode_return"):
+        """Checkpoints from before ``signal`` lack its two buffers: they read every step, with no return kept;
+        those from before ``choice`` lack epsilon's: they keep the values built from the config."""
+        for name in ("episodic", "episode_return", "episodes"):
             state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)))
+        for name in ("epsilon_initial", "epsilon_final"):
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def check_hparams(self) -> None:
@@ -205,11 +235,25 @@ class MetaExplorer(ExplorationModule):
         shift = derived(self, "shift", width_shift, self.sigma_max, self.sigma_zero)
         return sigmoid_width(self.g * m, self.sigma_max, self.sigma_zero, shift).clamp(min=SIGMA_FLOOR)
 
+    def epsilon_now(self) -> Tensor:
+        """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""
+        if self.epsilon_episodes == 0:
+            return self.epsilon_final.clone()
+        done = (self.episodes.to(self.epsilon_initial.dtype) / self.epsilon_episodes).clamp(max=1.0)
+        return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * done
+
+    def _epsilon_probs(self, q: Tensor) -> Tensor:
+        eps = self.epsilon_now().to(q.dtype)[:, None]
+        greedy = torch.nn.functional.one_hot(q.argmax(dim=1), q.shape[1]).to(q.dtype)
+        return eps / q.shape[1] + (1.0 - eps) * greedy
+
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)
         m = self.meta_parameter()
-        beta = affine_beta(m, self.slope, self.b0)
         sigma = self.sigma_now(m).view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
+        if self.choice == "epsilon":  # beta is not in force: inf, as explorer=epsilon_ou reports it
+            return Exploration(self._epsilon_probs(q).log(), sigma, torch.full_like(m, float("inf")))
+        beta = affine_beta(m, self.slope, self.b0)
         return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
 
     @torch.no_grad()
@@ -222,7 +266,25 @@ class MetaExplorer(ExplorationModule):
             normal = draw("normal", self.m.shape, generator, device=self.m.device, dtype=self.m.dtype)
             self.perturbation = torch.where(due, self.noise * normal, self.perturbation)
             self.noise_age = torch.where(due, torch.zeros_like(self.noise_age), self.noise_age) + 1
+        if self.choice == "epsilon":
+            return self._act_epsilon(q, theta, space, generator)
         return super().act(obs, q, theta, space, generator)
+
+    def _act_epsilon(self, q: Tensor, theta: Tensor, space: ParamActionSpace,
+                     generator: torch.Generator | None) -> Decision:
+        """Epsilon-greedy choice (draws: explore-or-not, the random action, then the parameters' Gaussian at
+        the meta-learned sigma, then with ``random_params`` the uniform parameters of the random choices)."""
+        runs, k, dev = q.shape[0], q.shape[1], q.device
+        explore = draw("uniform", (runs,), generator, device=dev) < self.epsilon_now().to(dev)
+        random_action = draw("integers", (runs,), generator, device=dev, high=k)
+        action = torch.where(explore, random_action, q.argmax(dim=1))
+        center = theta[run_index(runs, dev), action]
+        sigma = self.sigma_now().to(center.dtype)[:, None].expand_as(center)
+        param = space.gaussian(action, center, sigma, generator)
+        if self.random_params:
+            param = torch.where(explore[:, None], space.uniform_sample(action, generator), param)
+        return Decision(ParamAction(action, param), self._epsilon_probs(q), sigma,
+                        torch.full((runs,), float("inf"), device=dev), center)
 
     @torch.no_grad()
     def observe(self, transition: Transition) -> None:
@@ -249,10 +311,14 @@ class MetaExplorer(ExplorationModule):
             r_short, r_long, m = (torch.where(reads, new, old) for new, old in
                                   ((r_short, self.r_short), (r_long, self.r_long), (m, self.m)))
         self.r_short, self.r_long, self.m = r_short, r_long, m
+        if self.choice == "epsilon":
+            self.episodes = self.episodes + (transition.terminated | transition.truncated).long()
         self.steps.add_(1)
 
     def stats(self) -> dict[str, Tensor]:
         out = {"meta/r_short": self.r_short, "meta/r_long": self.r_long, "meta/m": self.m}
+        if self.choice == "epsilon":
+            out["explore/epsilon"] = self.epsilon_now()
         if self.noisy:
             out["meta/noise"] = self.perturbation
         return out

@@ -73,6 +73,18 @@ def boltzmann_logits(values: Tensor, beta: Tensor, clamp: float | None = LOGIT_C
     return logits.clamp(max=clamp) if clamp is not None else logits
 
 
+def epsilon_greedy_probs(values: Tensor, epsilon: Tensor) -> Tensor:
+    """``[R, K]`` probabilities of epsilon-greedy: ``epsilon / K`` on every action, ``1 - epsilon`` more on the
+    argmax of ``values [R, K]`` (``epsilon [R]``), MP-DQN's choice of the discrete action.
+
+    >>> epsilon_greedy_probs(torch.tensor([[0.0, 2.0, 1.0]]), torch.tensor([0.3])).tolist()
+    [[0.10000000149011612, 0.800000011920929, 0.10000000149011612]]
+    """
+    eps = epsilon.to(values.dtype)[:, None]
+    greedy = torch.nn.functional.one_hot(values.argmax(dim=1), values.shape[1]).to(values.dtype)
+    return eps / values.shape[1] + (1.0 - eps) * greedy
+
+
 def sample_categorical(logits: Tensor, generator: torch.Generator | None) -> tuple[Tensor, Tensor]:
     """Draw one action per run from ``softmax(logits)``.
 

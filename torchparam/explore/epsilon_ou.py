@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.checks import Number, integer, number, register_hparams
 from torchparam.explore.base import Decision, Exploration, ExplorationModule, Transition
-from torchparam.functional import draw, run_index
+from torchparam.functional import draw, epsilon_greedy_probs, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 
@@ -83,9 +83,7 @@ class EpsilonOUExplorer(ExplorationModule):
         return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * frac
 
     def _probs(self, q: Tensor) -> Tensor:
-        eps = self.epsilon_now().to(q.dtype)[:, None]
-        greedy = torch.nn.functional.one_hot(q.argmax(dim=1), q.shape[1]).to(q.dtype)
-        return eps / q.shape[1] + (1.0 - eps) * greedy
+        return epsilon_greedy_probs(q, self.epsilon_now())
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)

@@ -21,6 +21,7 @@ from torchparam.functional import (
     affine_beta,
     boltzmann_logits,
     draw,
+    epsilon_greedy_probs,
     meta_update,
     run_index,
     sigmoid_width,
@@ -243,9 +244,7 @@ class MetaExplorer(ExplorationModule):
         return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * done
 
     def _epsilon_probs(self, q: Tensor) -> Tensor:
-        eps = self.epsilon_now().to(q.dtype)[:, None]
-        greedy = torch.nn.functional.one_hot(q.argmax(dim=1), q.shape[1]).to(q.dtype)
-        return eps / q.shape[1] + (1.0 - eps) * greedy
+        return epsilon_greedy_probs(q, self.epsilon_now())
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)

@@ -243,15 +243,13 @@ class MetaExplorer(ExplorationModule):
         done = (self.episodes.to(self.epsilon_initial.dtype) / self.epsilon_episodes).clamp(max=1.0)
         return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * done
 
-    def _epsilon_probs(self, q: Tensor) -> Tensor:
-        return epsilon_greedy_probs(q, self.epsilon_now())
-
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)
         m = self.meta_parameter()
         sigma = self.sigma_now(m).view(-1, 1, 1).expand(-1, self.num_actions, self.num_params)
         if self.choice == "epsilon":  # beta is not in force: inf, as explorer=epsilon_ou reports it
-            return Exploration(self._epsilon_probs(q).log(), sigma, torch.full_like(m, float("inf")))
+            probs = epsilon_greedy_probs(q, self.epsilon_now())
+            return Exploration(probs.log(), sigma, torch.full_like(m, float("inf")))
         beta = affine_beta(m, self.slope, self.b0)
         return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
 
@@ -274,7 +272,8 @@ class MetaExplorer(ExplorationModule):
         """Epsilon-greedy choice (draws: explore-or-not, the random action, then the parameters' Gaussian at
         the meta-learned sigma, then with ``random_params`` the uniform parameters of the random choices)."""
         runs, k, dev = q.shape[0], q.shape[1], q.device
-        explore = draw("uniform", (runs,), generator, device=dev) < self.epsilon_now().to(dev)
+        eps = self.epsilon_now()
+        explore = draw("uniform", (runs,), generator, device=dev) < eps.to(dev)
         random_action = draw("integers", (runs,), generator, device=dev, high=k)
         action = torch.where(explore, random_action, q.argmax(dim=1))
         center = theta[run_index(runs, dev), action]
@@ -282,7 +281,7 @@ class MetaExplorer(ExplorationModule):
         param = space.gaussian(action, center, sigma, generator)
         if self.random_params:
             param = torch.where(explore[:, None], space.uniform_sample(action, generator), param)
-        return Decision(ParamAction(action, param), self._epsilon_probs(q), sigma,
+        return Decision(ParamAction(action, param), epsilon_greedy_probs(q, eps), sigma,
                         torch.full((runs,), float("inf"), device=dev), center)
 
     @torch.no_grad()

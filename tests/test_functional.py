@@ -117,3 +117,13 @@ def test_affine_beta_and_sigmoid_width_are_f_and_g():
     assert F.sigmoid_width(torch.full((3,), -1e4), sigma_max, sigma_zero).tolist() == [20.0] * 3  # no overflow
     per_action = F.sigmoid_width(m[:, None].expand(3, 2), sigma_max, sigma_zero)
     assert torch.equal(per_action, width[:, None].expand(3, 2))
+
+
+def test_epsilon_explore_draws_the_uniform_then_the_action_and_compares_with_epsilon():
+    gen, ref = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    eps = torch.tensor([0.0, 1.0, 0.5, 0.5])
+    explore, action = F.epsilon_explore(eps, 5, gen)
+    u = torch.rand(4, generator=ref)
+    assert explore.tolist() == [False, True, bool(u[2] < 0.5), bool(u[3] < 0.5)]
+    assert torch.equal(action, torch.randint(5, (4,), generator=ref))
+    assert torch.equal(gen.get_state(), ref.get_state())  # two draws, nothing else

@@ -142,6 +142,19 @@ def draw(kind: str, shape: Sequence[int], generator: torch.Generator | Drawn | N
     raise ValueError(f"draw: kind must be one of {list(DRAWS)}, got {kind!r}")
 
 
+def epsilon_explore(epsilon: Tensor, num_actions: int, generator: torch.Generator | Drawn | None
+                    ) -> tuple[Tensor, Tensor]:
+    """The two draws of an epsilon-greedy choice, per run: ``explore [R]`` (a uniform number below
+    ``epsilon [R]``) and the ``random_action [R]`` it would take (uniform over ``num_actions``), in that order.
+
+    The epsilon-greedy explorers share them so that their draws stay in one order; each then picks its own
+    exploiting action (``torch.where(explore, random_action, exploit)``).
+    """
+    runs, dev = epsilon.shape[0], epsilon.device
+    explore = draw("uniform", (runs,), generator, device=dev) < epsilon
+    return explore, draw("integers", (runs,), generator, device=dev, high=num_actions)
+
+
 def exponential(shape: tuple[int, ...], generator: torch.Generator | None, *, dtype: torch.dtype = torch.float32,
                 device: torch.device | str | None = None) -> Tensor:
     """Exp(1) draws: the numbers of ``torch.empty(shape).exponential_(generator)``, faster for many.

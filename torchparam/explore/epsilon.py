@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.checks import Choice, Number, register_hparams
 from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, check_clamp
-from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, draw, run_index
+from torchparam.functional import LOGIT_CLAMP, boltzmann_logits, draw, epsilon_explore, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 MODES = ("greedy", "softmax")
@@ -108,8 +108,7 @@ class EpsilonExplorer(ExplorationModule):
         self.check_q(q)
         runs, k, dev = q.shape[0], q.shape[1], q.device
         eps = self.epsilon_now()
-        explore = draw("uniform", (runs,), generator, device=dev) < eps.to(dev)
-        uniform = draw("integers", (runs,), generator, device=dev, high=k)
+        explore, uniform = epsilon_explore(eps.to(dev), k, generator)
         pi = self._exploit_probs(q)
         if self.mode == "greedy":
             exploit = q.argmax(dim=1)

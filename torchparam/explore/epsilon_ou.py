@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.checks import Number, integer, number, register_hparams
 from torchparam.explore.base import Decision, Exploration, ExplorationModule, Transition
-from torchparam.functional import draw, epsilon_greedy_probs, run_index
+from torchparam.functional import draw, epsilon_explore, epsilon_greedy_probs, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 
@@ -96,8 +96,7 @@ class EpsilonOUExplorer(ExplorationModule):
         """Explore or exploit per run, step the OU process, and perturb the chosen action's parameters."""
         self.check_q(q)
         runs, k, dev = q.shape[0], q.shape[1], q.device
-        explore = draw("uniform", (runs,), generator, device=dev) < self.epsilon_now().to(dev)
-        random_action = draw("integers", (runs,), generator, device=dev, high=k)
+        explore, random_action = epsilon_explore(self.epsilon_now().to(dev), k, generator)
         action = torch.where(explore, random_action, q.argmax(dim=1))
         noise = draw("normal", self.ou_state.shape, generator, device=dev, dtype=self.ou_state.dtype)
         self.ou_state = self.ou_state - self.ou_theta * self.ou_state + self.ou_sigma.view(-1, 1, 1) * noise

@@ -21,6 +21,7 @@ from torchparam.functional import (
     affine_beta,
     boltzmann_logits,
     draw,
+    epsilon_explore,
     epsilon_greedy_probs,
     meta_update,
     run_index,
@@ -273,8 +274,7 @@ class MetaExplorer(ExplorationModule):
         the meta-learned sigma, then with ``random_params`` the uniform parameters of the random choices)."""
         runs, k, dev = q.shape[0], q.shape[1], q.device
         eps = self.epsilon_now()
-        explore = draw("uniform", (runs,), generator, device=dev) < eps.to(dev)
-        random_action = draw("integers", (runs,), generator, device=dev, high=k)
+        explore, random_action = epsilon_explore(eps.to(dev), k, generator)
         action = torch.where(explore, random_action, q.argmax(dim=1))
         center = theta[run_index(runs, dev), action]
         sigma = self.sigma_now().to(center.dtype)[:, None].expand_as(center)

@@ -8,7 +8,12 @@ the sample sd over runs (ddof 1, as in docs/BENCHMARKS.md; 0 for one run). ``LAB
 runs of several directories of one protocol (blocks of other seeds) into one line: their curves must be
 taken at the same steps. ``--kept FILE.json`` draws the rows of an earlier run of this script beside the
 new blocks, from the numbers that file kept (its run directories may be gone); ``--kept FILE.json#LABEL``
-draws that one row. Kept rows cannot be pooled.
+draws that one row. Kept rows cannot be pooled. ``--paired LABEL`` adds a table of every other block's final
+evaluation minus LABEL's, run by run (:func:`torchparam.stats.paired_difference`: the mean difference, its
+standard error, Student's paired t and two-sided p, how many runs ahead): blocks of the same ``seed`` and
+``runs`` (and the same networks) start run r from the same weights, so only what changed differs. A block of
+another size, or of other seeds (read from ``summary.json``; kept rows from before this option have none,
+and are paired unchecked), is listed as not paired, with the reason.
 
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
@@ -17,6 +22,7 @@ draws that one row. Kept rows cannot be pooled.
         --figure outputs/goal_curves.png --json outputs/goal_curves.json
     python examples/benchmark_curves.py --kept outputs/goal_curves.json fixed=outputs/fixed \\
         --figure outputs/goal_curves_3.png --json outputs/goal_curves_3.json
+    python examples/benchmark_curves.py preset=outputs/preset meta_state=outputs/meta_state --paired preset
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import numpy as np
 
 from torchparam import plots
 from torchparam.plots import sample_sd
+from torchparam.stats import paired_difference
 
 METRICS = ("success", "return")
 
@@ -42,6 +49,7 @@ class Curve:
     values: np.ndarray
     final_step: int | None = None
     final: np.ndarray | None = None
+    seeds: list[int] | None = None  # the seed of each block pooled here, when every summary.json says it
 
     def row(self) -> dict:
         """The numbers the table and the JSON report: means and sds over runs.
@@ -55,6 +63,8 @@ class Curve:
             out |= {"final_step": self.final_step, "final_per_run": self.final.round(6).tolist(),
                     "final_mean": round(float(self.final.mean()), 6),
                     "final_sd": round(float(sample_sd(self.final)), 6)}
+        if self.seeds is not None:
+            out["seeds"] = self.seeds
         return out
 
 
@@ -83,6 +93,8 @@ def read_curve(run_dir: Path | str, metric: str = "success") -> Curve:
         per_run = s.get(f"final_greedy_{metric}_per_run")
         if per_run is not None:
             curve.final_step, curve.final = int(s["env_steps"]), np.asarray(per_run, dtype=float)
+        seed = (s.get("config") or {}).get("seed")
+        curve.seeds = [seed] if isinstance(seed, int) and not isinstance(seed, bool) else None
     return curve
 
 
@@ -98,10 +110,11 @@ def pool(curves: list[Curve], label: str) -> Curve:
             raise ValueError(f"{label}: expected every pooled block's curve at the same steps, got "
                              f"{first.steps.tolist()} and {c.steps.tolist()}")
     values = np.concatenate([c.values for c in curves])
+    seeds = None if any(c.seeds is None for c in curves) else [s for c in curves for s in c.seeds or []]
     finals = [c for c in curves if c.final is not None]
     if len(finals) != len(curves) or len({c.final_step for c in finals}) > 1:
-        return Curve(first.steps, values)  # a final evaluation only where every block has one, at one step
-    return Curve(first.steps, values, first.final_step, np.concatenate([c.final for c in finals]))
+        return Curve(first.steps, values, seeds=seeds)  # a final evaluation only where every block has one
+    return Curve(first.steps, values, first.final_step, np.concatenate([c.final for c in finals]), seeds)
 
 
 def read_kept(spec: str) -> dict[str, dict]:
@@ -149,6 +162,51 @@ def table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def paired(rows: dict[str, dict], base: str) -> dict[str, dict | str]:
+    """Every other row's final evaluation minus ``base``'s, run by run, or the reason it does not pair.
+
+    Raises:
+        ValueError: naming ``--paired``, when ``base`` is not a row or has no final evaluation.
+    """
+    if base not in rows:
+        raise ValueError(f"--paired {base}: expected the label of a block, one of {sorted(rows)}")
+    ref = rows[base]
+    if "final_per_run" not in ref:
+        raise ValueError(f"--paired {base}: expected a block with a final evaluation per run (summary.json's "
+                         f"final_greedy_*_per_run), got none")
+    out: dict[str, dict | str] = {}
+    for label, r in rows.items():
+        if label == base:
+            continue
+        if "final_per_run" not in r:
+            out[label] = "not paired: no final evaluation per run"
+        elif r["runs"] != ref["runs"]:
+            out[label] = (f"not paired: {r['runs']} runs against {ref['runs']} (blocks of other sizes start "
+                          "from other weights)")
+        elif "seeds" in r and "seeds" in ref and r["seeds"] != ref["seeds"]:
+            out[label] = f"not paired: seeds {r['seeds']} against {ref['seeds']}"
+        else:
+            out[label] = paired_difference(ref["final_per_run"], r["final_per_run"]) | {
+                "seeds_checked": "seeds" in r and "seeds" in ref}
+    return out
+
+
+def paired_table(pairs: dict[str, dict | str], base: str) -> str:
+    """A Markdown table of :func:`paired`'s differences."""
+    lines = [f"| block minus {base} | per run | mean (se) | t | p (two-sided) | ahead / behind |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for label, d in pairs.items():
+        if isinstance(d, str):
+            lines.append(f"| {label} | {d} | | | | |")
+            continue
+        per_run = ", ".join(f"{x:+.3f}" for x in d["differences"])
+        se, t, p = (("-", "-", "-") if d["se"] is None else (f"{d['se']:.3f}", f"{d['t']:.2f}", f"{d['p']:.3g}"))
+        mark = "" if d["seeds_checked"] else " (seeds unchecked)"
+        lines.append(f"| {label}{mark} | {per_run} | {d['mean']:+.3f} ({se}) | {t} | {p} | "
+                     f"{d['ahead']} / {d['behind']} of {d['runs']} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("blocks", nargs="*", type=parse_pair, metavar="LABEL=RUN_DIR[,RUN_DIR...]")
@@ -157,6 +215,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser.add_argument("--metric", choices=METRICS, default="success")
     parser.add_argument("--figure", type=Path, default=None, help="PNG to write (none by default)")
     parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")
+    parser.add_argument("--paired", default=None, metavar="LABEL",
+                        help="also the other blocks' final evaluations minus LABEL's, run by run")
     args = parser.parse_args(argv)
     rows: dict[str, dict] = {}
 
@@ -174,6 +234,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     if not rows:
         parser.error("expected at least one LABEL=RUN_DIR block or --kept FILE.json")
     print(table(rows))
+    if args.paired is not None:
+        print()
+        print(paired_table(paired(rows, args.paired), args.paired))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

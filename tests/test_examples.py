@@ -327,12 +327,13 @@ def test_training_successes_counts_the_rewards_that_reach_the_threshold_per_wind
     assert out.splitlines()[1:] == ["        0: 1, 0", "        3: 2, 0", "        6: 0, 1"]
 
 
-def fake_block(path, steps, values, final=None, env_steps=None):
+def fake_block(path, steps, values, final=None, env_steps=None, seed=None):
     path.mkdir()
     np.savez(path / "metrics.npz", eval_step=np.array(steps), eval_greedy_success=np.array(values),
              eval_greedy_return=10 * np.array(values))
     if final is not None:
-        (path / "summary.json").write_text(json.dumps({"env_steps": env_steps, "final_greedy_success_per_run": final}))
+        summary = {"env_steps": env_steps, "final_greedy_success_per_run": final}
+        (path / "summary.json").write_text(json.dumps(summary | ({} if seed is None else {"config": {"seed": seed}})))
     return path
 
 
@@ -391,6 +392,40 @@ def test_benchmark_curves_draws_kept_rows_beside_new_blocks_and_refuses_a_label_
         module.main(["--kept", str(tmp_path / "list.json")])
     with pytest.raises(SystemExit):
         module.main([])
+
+
+def test_benchmark_curves_pairs_blocks_run_by_run_by_hand_and_says_why_others_do_not_pair(tmp_path, capsys):
+    module = load("benchmark_curves")
+    steps, curve = [10, 20], [[0.1, 0.2]] * 3
+    base = fake_block(tmp_path / "base", steps, curve, final=[0.5, 0.6, 0.7], env_steps=20, seed=7)
+    new = fake_block(tmp_path / "new", steps, curve, final=[0.6, 0.6, 0.9], env_steps=20, seed=7)
+    other_seed = fake_block(tmp_path / "s8", steps, curve, final=[0.6, 0.6, 0.9], env_steps=20, seed=8)
+    small = fake_block(tmp_path / "small", steps, [[0.1, 0.2]], final=[0.9], env_steps=20, seed=7)
+    unfinished = fake_block(tmp_path / "unfinished", steps, curve)
+    rows = module.main([f"base={base}", f"new={new}", f"s8={other_seed}", f"small={small}", f"cut={unfinished}",
+                        "--paired", "base"])
+    assert rows["base"]["seeds"] == [7] and "seeds" not in rows["cut"]
+    pairs = module.paired(rows, "base")
+    d = pairs["new"]
+    assert isinstance(d, dict) and d["differences"] == [0.1, 0.0, 0.2] and d["mean"] == 0.1
+    assert (d["ahead"], d["behind"], d["seeds_checked"]) == (1 + 1, 0, True)
+    se = (((0.1 - 0.1) ** 2 + (0.0 - 0.1) ** 2 + (0.2 - 0.1) ** 2) / 2) ** 0.5 / 3 ** 0.5  # sd 0.1 over sqrt(3)
+    assert d["se"] == pytest.approx(se) and d["t"] == pytest.approx(0.1 / se)
+    assert d["p"] == pytest.approx(0.2254, abs=1e-4)  # t = sqrt(3), 2 df: 1 - t / sqrt(2 + t^2) = 1 - sqrt(3/5)
+    assert pairs["s8"] == "not paired: seeds [8] against [7]"
+    assert pairs["small"].startswith("not paired: 1 runs against 3")
+    assert pairs["cut"] == "not paired: no final evaluation per run"
+    out = capsys.readouterr().out
+    assert "| new | +0.100, +0.000, +0.200 | +0.100 (0.058) | 1.73 | 0.225 | 2 / 0 of 3 |" in out
+    kept = tmp_path / "kept.json"
+    module.main([f"base={base}", "--json", str(kept)])
+    (tmp_path / "old.json").write_text(json.dumps({"old": {k: v for k, v in rows["new"].items() if k != "seeds"}}))
+    again = module.paired(module.main(["--kept", str(kept), "--kept", str(tmp_path / "old.json")]), "base")
+    assert again["old"]["seeds_checked"] is False and again["old"]["mean"] == 0.1  # a kept row without seeds
+    with pytest.raises(ValueError, match=r"--paired cut: expected a block with a final evaluation per run"):
+        module.paired(rows, "cut")
+    with pytest.raises(ValueError, match=r"--paired nope: expected the label of a block, one of \['base', 'cut'"):
+        module.paired(rows, "nope")
 
 
 def test_benchmark_curves_names_what_a_directory_lacks(tmp_path):

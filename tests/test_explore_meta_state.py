@@ -7,7 +7,7 @@ from torchparam.errors import ConfigError
 from torchparam.explore.base import Transition
 from torchparam.explore.meta import MetaExplorer
 from torchparam.explore.meta_state import MetaStateExplorer, observation_hash
-from torchparam.spaces import ParamAction
+from torchparam.spaces import ParamAction, ParamActionSpace
 
 NO = torch.tensor([False, False])
 
@@ -131,8 +131,79 @@ def test_state_dict_round_trip_keeps_memories_and_table():
     ({"reading": "both"}, "explorer.reading must be one of"),
     ({"tau1": -1.0}, "explorer.tau1 must be a finite number > 0, got -1.0"),
     ({"sigma_zero": 30.0}, "explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], got 30.0"),
+    ({"choice": "greedy"}, "explorer.choice must be one of"),
+    ({"choice": "epsilon", "epsilon_final": 1.5}, "explorer.epsilon_final must be"),
+    ({"choice": "epsilon", "epsilon_episodes": -1}, "explorer.epsilon_episodes"),
+    ({"random_params": True}, "it needs explorer.choice=epsilon, got explorer.choice=softmax"),
 ])
 def test_bad_values_raise_naming_the_key(kwargs, message):
     with pytest.raises(ValueError) as err:
         MetaStateExplorer(1, 2, 1, **kwargs)
     assert message in str(err.value)
+
+
+# ---- choice=epsilon: the epsilon-greedy choice, the parameters at sigma(s, a) of the chosen action
+
+
+def test_epsilon_choice_anneals_per_episode_and_draws_at_the_chosen_actions_state_width():
+    """Draw for draw against a restatement, with two states whose widths differ by action."""
+    space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+    ex = MetaStateExplorer(2, 2, 1, states=2, choice="epsilon", epsilon_initial=0.8, epsilon_final=0.2,
+                           epsilon_episodes=2, reading="direct", tau1=1.0, tau2=4.0, mu=1.0, g=2.0,
+                           sigma_max=0.5, sigma_zero=0.2)
+    s0, s1 = torch.tensor([[1.0, 0.0], [1.0, 0.0]]), torch.tensor([[0.0, 1.0], [0.0, 1.0]])
+    ex.observe(transition(s1, [1, 1], [-1.0, -1.0]))  # only (s1, a1) learns: its width widens
+    q = torch.tensor([[0.0, 1.0], [1.0, 0.0]])
+    theta = torch.tensor([[[0.1], [0.2]], [[0.3], [0.4]]])
+    for episode in range(3):
+        eps = 0.8 + (0.2 - 0.8) * min(episode / 2, 1.0)
+        for obs in (s0, s1):
+            probs = ex(obs, q).logits.exp()
+            assert torch.allclose(probs, torch.tensor([[eps / 2, 1 - eps / 2], [1 - eps / 2, eps / 2]]))
+            gen, mine = torch.Generator().manual_seed(episode), torch.Generator().manual_seed(episode)
+            d = ex.act(obs, q, theta, space, gen)
+            explore = torch.rand(2, generator=mine) < eps
+            action = torch.where(explore, torch.randint(0, 2, (2,), generator=mine), q.argmax(1))
+            width = ex.sigma_of(obs.argmax(1))[torch.arange(2), action]
+            center = theta[torch.arange(2), action]
+            param = (center + width[:, None] * torch.randn(2, 1, generator=mine)).clamp(-1.0, 1.0)
+            assert torch.equal(d.action.action, action) and torch.allclose(d.action.param, param)
+            assert torch.allclose(d.sigma, width[:, None]) and bool(torch.isinf(d.beta).all())
+        no, yes = torch.tensor([False, False]), torch.tensor([True, True])
+        ex.observe(Transition(s0, ParamAction(torch.tensor([0, 0]), torch.zeros(2, 1)), torch.zeros(2), s0, yes, no))
+        assert torch.allclose(ex.stats()["explore/epsilon"], ex.epsilon_now())
+    assert ex.episodes.tolist() == [3, 3]
+    wide, narrow = ex.sigma_of(torch.tensor([1, 1]))[0], ex.sigma_of(torch.tensor([0, 0]))[0]
+    assert wide[1] > narrow[1]  # the widened (s1, a1) is the width its draws used above
+
+
+def test_epsilon_choice_random_params_uniform_on_random_choices_and_old_checkpoints_load():
+    space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+    ex = MetaStateExplorer(4000, 2, 1, states=1, choice="epsilon", epsilon_initial=0.5, epsilon_final=0.5,
+                           random_params=True, sigma_max=0.5, sigma_zero=0.1)
+    obs, q = torch.ones(4000, 1), torch.tensor([[0.0, 1.0]]).expand(4000, 2)
+    d = ex.act(obs, q, torch.full((4000, 2, 1), 0.4), space, torch.Generator().manual_seed(1))
+    mine = torch.Generator().manual_seed(1)
+    explore = torch.rand(4000, generator=mine) < 0.5
+    greedy, spread = d.action.param[~explore, 0], d.action.param[explore, 0]
+    assert abs(greedy.mean().item() - 0.4) < 0.01 and abs(greedy.std().item() - 0.1) < 0.01  # N(0.4, G(0)^2)
+    assert abs(spread.mean().item()) < 0.05 and abs(spread.std().item() - 2 / 12 ** 0.5) < 0.03  # U(-1, 1)
+    old = MetaStateExplorer(2, 2, 1, states=3)
+    old.observe(transition(torch.eye(3)[:2], [0, 1], [1.0, 2.0]))
+    state = {k: v for k, v in old.state_dict().items() if k not in ("epsilon_initial", "epsilon_final", "episodes")}
+    new = MetaStateExplorer(2, 2, 1, states=3, choice="epsilon", epsilon_final=0.05)
+    new.load_state_dict(state)
+    assert torch.allclose(new.epsilon_final, torch.tensor([0.05, 0.05])) and new.episodes.tolist() == [0, 0]
+    assert torch.equal(new.m, old.m) and torch.equal(new.m_sa, old.m_sa)
+
+
+def test_softmax_choice_draws_as_before_and_counts_no_episodes():
+    space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
+    a = MetaStateExplorer(2, 3, 1, states=2)
+    obs, q, theta = torch.eye(2), torch.arange(6.0).view(2, 3), torch.zeros(2, 3, 1)
+    got = a.act(obs, q, theta, space, torch.Generator().manual_seed(4))
+    from torchparam.explore.base import ExplorationModule
+    want = ExplorationModule.act(a, obs, q, theta, space, torch.Generator().manual_seed(4))  # the base's sampling
+    assert torch.equal(got.action.action, want.action.action) and torch.equal(got.action.param, want.action.param)
+    a.observe(Transition(obs, got.action, torch.ones(2), obs, torch.tensor([True, True]), torch.tensor([False, False])))
+    assert a.episodes.tolist() == [0, 0] and "explore/epsilon" not in a.stats()

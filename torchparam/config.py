@@ -251,6 +251,13 @@ class MetaStateExplorerConfig:
     sigma_zero: float = 1.0
     long_average: str = "r_bar"
     clamp: float | None = 700.0
+    # the discrete choice, as explorer=meta's: softmax at beta(s), or epsilon (MP-DQN's epsilon-greedy, the
+    # parameters at sigma(s, a) of the chosen action; beyond the paper)
+    choice: str = "softmax"
+    epsilon_initial: float = 1.0  # with choice=epsilon: the schedule's start,
+    epsilon_final: float = 0.01  # its end,
+    epsilon_episodes: int = 1000  # reached after this many episodes per run (0: epsilon_final throughout)
+    random_params: bool = False  # with choice=epsilon: uniform parameters on the random choices
 
 
 @dataclass

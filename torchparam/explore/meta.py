@@ -43,6 +43,54 @@ META_HPARAMS = {
 }
 
 
+#: The epsilon schedule's ends of ``choice="epsilon"``, per run.
+EPSILON_HPARAMS = {"epsilon_initial": Number(ge=0, le=1), "epsilon_final": Number(ge=0, le=1)}
+
+
+def check_choice(choice: str, random_params: bool) -> str:
+    """The discrete choice of the meta explorers, and ``random_params``, which only ``choice=epsilon`` has.
+
+    Raises:
+        ConfigError: naming ``explorer.choice`` or ``explorer.random_params``, with what came.
+    """
+    Choice(CHOICES)("explorer.choice", choice)
+    if not isinstance(random_params, bool):
+        raise ConfigError(f"explorer.random_params must be true or false, got {random_params!r}")
+    if random_params and choice != "epsilon":
+        raise ConfigError("explorer.random_params draws the parameters of epsilon's random choices: it needs "
+                          f"explorer.choice=epsilon, got explorer.choice={choice}")
+    return choice
+
+
+def linear_epsilon(episodes: Tensor, length: int, initial: Tensor, final: Tensor) -> Tensor:
+    """``[R]`` epsilon after ``episodes [R]`` episodes of a linear schedule over ``length`` (0: ``final``)."""
+    if length == 0:
+        return final.clone()
+    done = (episodes.to(initial.dtype) / length).clamp(max=1.0)
+    return initial + (final - initial) * done
+
+
+def act_epsilon_greedy(q: Tensor, theta: Tensor, sigma: Tensor, epsilon: Tensor, space: ParamActionSpace,
+                       generator: torch.Generator | None, random_params: bool) -> Decision:
+    """The decision of ``choice="epsilon"``: MP-DQN's epsilon-greedy choice of the action, its parameters drawn
+    around the actor's ``theta [R, K, P]`` at the width ``sigma [R, K]`` of the chosen action (the meta-learned
+    one), and with ``random_params`` uniform parameters on the random choices.
+
+    Draws, in order: explore-or-not, the random action, the parameters' Gaussian, then (``random_params``) the
+    uniform parameters. The recorded beta is inf: no softmax is in force (as ``explorer=epsilon_ou`` reports it).
+    """
+    runs, k, dev = q.shape[0], q.shape[1], q.device
+    explore, random_action = epsilon_explore(epsilon.to(dev), k, generator)
+    action = torch.where(explore, random_action, q.argmax(dim=1))
+    center = theta[run_index(runs, dev), action]
+    width = sigma.to(center.dtype).gather(1, action[:, None]).expand_as(center)
+    param = space.gaussian(action, center, width, generator)
+    if random_params:
+        param = torch.where(explore[:, None], space.uniform_sample(action, generator), param)
+    return Decision(ParamAction(action, param), epsilon_greedy_probs(q, epsilon), width,
+                    torch.full((runs,), float("inf"), device=dev), center)
+
+
 def check_readings(reading: str, long_average: str) -> None:
     """The two mode switches shared by the meta explorers."""
     Choice(READINGS)("explorer.reading", reading)
@@ -145,8 +193,7 @@ class MetaExplorer(ExplorationModule):
     2.375
     """
 
-    HPARAMS = {**META_HPARAMS, "noise": Number(ge=0), "noise_hold": Number(integer=True, ge=1),
-               "epsilon_initial": Number(ge=0, le=1), "epsilon_final": Number(ge=0, le=1)}
+    HPARAMS = {**META_HPARAMS, "noise": Number(ge=0), "noise_hold": Number(integer=True, ge=1), **EPSILON_HPARAMS}
     tau1: Tensor
     tau2: Tensor
     mu: Tensor
@@ -181,17 +228,12 @@ class MetaExplorer(ExplorationModule):
         super().__init__()
         check_readings(reading, long_average)
         Choice(SIGNALS)("explorer.signal", signal)
-        self.choice = Choice(CHOICES)("explorer.choice", choice)
+        self.choice = check_choice(choice, random_params)
         self.clamp = check_clamp(clamp)
         register_hparams(self, runs, "explorer", tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g,
                          sigma_max=sigma_max, sigma_zero=sigma_zero, noise=noise, noise_hold=noise_hold,
                          epsilon_initial=epsilon_initial, epsilon_final=epsilon_final)
         self.epsilon_episodes = integer("explorer.epsilon_episodes", epsilon_episodes, ge=0)
-        if not isinstance(random_params, bool):
-            raise ConfigError(f"explorer.random_params must be true or false, got {random_params!r}")
-        if random_params and self.choice != "epsilon":
-            raise ConfigError("explorer.random_params draws the parameters of epsilon's random choices: it needs "
-                              f"explorer.choice=epsilon, got explorer.choice={self.choice}")
         self.random_params = random_params
         self.register_buffer("episodes", torch.zeros(runs, dtype=torch.long))  # counted with choice=epsilon
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
@@ -239,10 +281,7 @@ class MetaExplorer(ExplorationModule):
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""
-        if self.epsilon_episodes == 0:
-            return self.epsilon_final.clone()
-        done = (self.episodes.to(self.epsilon_initial.dtype) / self.epsilon_episodes).clamp(max=1.0)
-        return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * done
+        return linear_epsilon(self.episodes, self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)
@@ -265,24 +304,9 @@ class MetaExplorer(ExplorationModule):
             self.perturbation = torch.where(due, self.noise * normal, self.perturbation)
             self.noise_age = torch.where(due, torch.zeros_like(self.noise_age), self.noise_age) + 1
         if self.choice == "epsilon":
-            return self._act_epsilon(q, theta, space, generator)
+            sigma = self.sigma_now()[:, None].expand(-1, q.shape[1])
+            return act_epsilon_greedy(q, theta, sigma, self.epsilon_now(), space, generator, self.random_params)
         return super().act(obs, q, theta, space, generator)
-
-    def _act_epsilon(self, q: Tensor, theta: Tensor, space: ParamActionSpace,
-                     generator: torch.Generator | None) -> Decision:
-        """Epsilon-greedy choice (draws: explore-or-not, the random action, then the parameters' Gaussian at
-        the meta-learned sigma, then with ``random_params`` the uniform parameters of the random choices)."""
-        runs, k, dev = q.shape[0], q.shape[1], q.device
-        eps = self.epsilon_now()
-        explore, random_action = epsilon_explore(eps.to(dev), k, generator)
-        action = torch.where(explore, random_action, q.argmax(dim=1))
-        center = theta[run_index(runs, dev), action]
-        sigma = self.sigma_now().to(center.dtype)[:, None].expand_as(center)
-        param = space.gaussian(action, center, sigma, generator)
-        if self.random_params:
-            param = torch.where(explore[:, None], space.uniform_sample(action, generator), param)
-        return Decision(ParamAction(action, param), epsilon_greedy_probs(q, eps), sigma,
-                        torch.full((runs,), float("inf"), device=dev), center)
 
     @torch.no_grad()
     def observe(self, transition: Transition) -> None:

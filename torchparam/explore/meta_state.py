@@ -8,8 +8,23 @@ from torch import Tensor
 from torchparam.checks import Choice, Number, check_fits_memory, integer, register_hparams
 from torchparam.errors import ConfigError
 from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, check_clamp
-from torchparam.explore.meta import META_HPARAMS, check_readings, check_width
-from torchparam.functional import LOGIT_CLAMP, affine_beta, boltzmann_logits, meta_update, sigmoid_width
+from torchparam.explore.meta import (
+    EPSILON_HPARAMS,
+    META_HPARAMS,
+    act_epsilon_greedy,
+    check_choice,
+    check_readings,
+    check_width,
+    linear_epsilon,
+)
+from torchparam.functional import (
+    LOGIT_CLAMP,
+    affine_beta,
+    boltzmann_logits,
+    epsilon_greedy_probs,
+    meta_update,
+    sigmoid_width,
+)
 from torchparam.spaces import ParamActionSpace
 
 STATE_IDS = ("auto", "onehot", "hash", "table")
@@ -75,6 +90,10 @@ class MetaStateExplorer(ExplorationModule):
         sigma_per_action: one memory per state-action for sigma (else per state).
         reading, tau1, tau2, mu, b0, slope, g, sigma_max, sigma_zero, long_average, clamp: as in
             :class:`~torchparam.explore.meta.MetaExplorer`.
+        choice, epsilon_initial, epsilon_final, epsilon_episodes, random_params: as in
+            :class:`~torchparam.explore.meta.MetaExplorer`: ``choice="epsilon"`` (beyond the paper) chooses the
+            action epsilon-greedily, epsilon falling over each run's first ``epsilon_episodes`` episodes, and
+            draws its parameters at sigma(s, a) of the chosen action; beta(s) is then not used.
 
     Raises:
         ConfigError: If a value is out of range, or the tables cannot fit in memory; the message names the key.
@@ -94,7 +113,7 @@ class MetaStateExplorer(ExplorationModule):
     (2.375, 2.0)
     """
 
-    HPARAMS = META_HPARAMS
+    HPARAMS = {**META_HPARAMS, **EPSILON_HPARAMS}
     tau1: Tensor
     tau2: Tensor
     mu: Tensor
@@ -103,6 +122,9 @@ class MetaStateExplorer(ExplorationModule):
     g: Tensor
     sigma_max: Tensor
     sigma_zero: Tensor
+    epsilon_initial: Tensor
+    epsilon_final: Tensor
+    episodes: Tensor
     integrated: Tensor
     filter_r: Tensor
     r_short: Tensor
@@ -120,19 +142,24 @@ class MetaStateExplorer(ExplorationModule):
                  resolution: float = 1e-3, sigma_per_action: bool = True, reading: str = "direct",
                  tau1: float = 10.0, tau2: float = 50.0, mu: float = 0.2, b0: float = 5.0, slope: float = 1.0,
                  g: float = 100.0, sigma_max: float = 20.0, sigma_zero: float = 1.0, long_average: str = "r_bar",
-                 clamp: float | None = LOGIT_CLAMP):
+                 clamp: float | None = LOGIT_CLAMP, choice: str = "softmax", epsilon_initial: float = 1.0,
+                 epsilon_final: float = 0.01, epsilon_episodes: int = 1000, random_params: bool = False):
         super().__init__()
         states = integer("explorer.states", states, ge=1)
         Choice(STATE_IDS)("explorer.state_id", state_id)
         resolution = Number(gt=0)("explorer.resolution", resolution)
         check_readings(reading, long_average)
+        self.choice, self.random_params = check_choice(choice, random_params), random_params
+        self.epsilon_episodes = integer("explorer.epsilon_episodes", epsilon_episodes, ge=0)
         self.clamp = check_clamp(clamp)
         if not isinstance(sigma_per_action, bool):
             raise ConfigError(f"explorer.sigma_per_action must be true or false, got {sigma_per_action!r}")
         check_fits_memory("explorer.states", states, self.table_bytes(runs, states, num_actions),
                           f"the memories of {runs} runs x {states} states x {num_actions} actions")
         register_hparams(self, runs, "explorer", tau1=tau1, tau2=tau2, mu=mu, b0=b0, slope=slope, g=g,
-                         sigma_max=sigma_max, sigma_zero=sigma_zero)
+                         sigma_max=sigma_max, sigma_zero=sigma_zero, epsilon_initial=epsilon_initial,
+                         epsilon_final=epsilon_final)
+        self.register_buffer("episodes", torch.zeros(runs, dtype=torch.long))  # counted with choice=epsilon
         self.register_buffer("integrated", torch.full((runs,), reading == "integrated"))
         self.register_buffer("filter_r", torch.full((runs,), long_average == "r"))
         for name in ("r_short", "r_long", "m"):  # per state: beta(s)
@@ -160,6 +187,17 @@ class MetaStateExplorer(ExplorationModule):
         """Every hyper-parameter in range, run by run, and ``sigma_zero`` in ``(0, sigma_max]``."""
         super().check_hparams()
         check_width(self.sigma_max, self.sigma_zero)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Checkpoints from before ``choice`` lack epsilon's buffers: they keep the config's values, 0 episodes."""
+        state_dict.setdefault(prefix + "episodes", torch.zeros_like(self.episodes))
+        for name in ("epsilon_initial", "epsilon_final"):
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def epsilon_now(self) -> Tensor:
+        """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""
+        return linear_epsilon(self.episodes, self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
 
     # ---- which state ---------------------------------------------------------------------------
     def state_of(self, obs: Tensor, learn: bool = False) -> Tensor:
@@ -213,8 +251,11 @@ class MetaStateExplorer(ExplorationModule):
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)
         state = self.state_of(obs)
-        beta = self.beta_of(state)
         sigma = self.sigma_of(state).unsqueeze(-1).expand(-1, -1, self.num_params)
+        if self.choice == "epsilon":  # beta(s) is not in force: inf, as explorer=epsilon_ou reports it
+            probs = epsilon_greedy_probs(q, self.epsilon_now())
+            return Exploration(probs.log(), sigma, torch.full((q.shape[0],), float("inf"), device=q.device))
+        beta = self.beta_of(state)
         return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
 
     @torch.no_grad()
@@ -223,6 +264,9 @@ class MetaStateExplorer(ExplorationModule):
         """Enter a new observation cell in the table (``state_id="table"``/``"auto"``), then sample."""
         self.check_q(q)  # before the table changes
         self.state.copy_(self.state_of(obs, learn=True))
+        if self.choice == "epsilon":
+            return act_epsilon_greedy(q, theta, self.sigma_of(self.state), self.epsilon_now(), space, generator,
+                                      self.random_params)
         return super().act(obs, q, theta, space, generator)
 
     # ---- learning ----------------------------------------------------------------------------
@@ -243,10 +287,15 @@ class MetaStateExplorer(ExplorationModule):
             short[index], long[index], meta[index] = meta_update(
                 r, short[index], long[index], meta[index], self.tau1, self.tau2, self.mu, filter_r=self.filter_r,
                 integrated=self.integrated)
+        if self.choice == "epsilon":
+            self.episodes += (transition.terminated | transition.truncated).to(self.episodes.device).long()
 
     def stats(self) -> dict[str, Tensor]:
         rows = torch.arange(self.state.shape[0], device=self.state.device)
         s = self.state
-        return {"meta/state": s.to(self.m.dtype), "meta/m": self.m[rows, s].clone(),
-                "meta/r_short": self.r_short[rows, s].clone(), "meta/r_long": self.r_long[rows, s].clone(),
-                "meta/states_used": (self.visits > 0).sum(1).to(self.m.dtype)}
+        out = {"meta/state": s.to(self.m.dtype), "meta/m": self.m[rows, s].clone(),
+               "meta/r_short": self.r_short[rows, s].clone(), "meta/r_long": self.r_long[rows, s].clone(),
+               "meta/states_used": (self.visits > 0).sum(1).to(self.m.dtype)}
+        if self.choice == "epsilon":
+            out["explore/epsilon"] = self.epsilon_now()
+        return out

@@ -12,8 +12,9 @@ draws that one row. Kept rows cannot be pooled. ``--paired LABEL`` adds a table 
 evaluation minus LABEL's, run by run (:func:`torchparam.stats.paired_difference`: the mean difference, its
 standard error, Student's paired t and two-sided p, how many runs ahead): blocks of the same ``seed`` and
 ``runs`` (and the same networks) start run r from the same weights, so only what changed differs. A block of
-another size, or of other seeds (read from ``summary.json``; kept rows from before this option have none,
-and are paired unchecked), is listed as not paired, with the reason.
+another size, or of other seeds (``seeds``: the ``[seed, runs]`` of each block pooled into a row, read from
+``summary.json``; kept rows from before this option have none, and are paired unchecked), is listed as not
+paired, with the reason.
 
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
@@ -49,7 +50,7 @@ class Curve:
     values: np.ndarray
     final_step: int | None = None
     final: np.ndarray | None = None
-    seeds: list[int] | None = None  # the seed of each block pooled here, when every summary.json says it
+    seeds: list[list[int]] | None = None  # [seed, runs] of each block pooled here, when every summary.json says it
 
     def row(self) -> dict:
         """The numbers the table and the JSON report: means and sds over runs.
@@ -94,7 +95,8 @@ def read_curve(run_dir: Path | str, metric: str = "success") -> Curve:
         if per_run is not None:
             curve.final_step, curve.final = int(s["env_steps"]), np.asarray(per_run, dtype=float)
         seed = (s.get("config") or {}).get("seed")
-        curve.seeds = [seed] if isinstance(seed, int) and not isinstance(seed, bool) else None
+        known = isinstance(seed, int) and not isinstance(seed, bool)
+        curve.seeds = [[seed, int(curve.values.shape[0])]] if known else None
     return curve
 
 
@@ -184,7 +186,7 @@ def paired(rows: dict[str, dict], base: str) -> dict[str, dict | str]:
             out[label] = (f"not paired: {r['runs']} runs against {ref['runs']} (blocks of other sizes start "
                           "from other weights)")
         elif "seeds" in r and "seeds" in ref and r["seeds"] != ref["seeds"]:
-            out[label] = f"not paired: seeds {r['seeds']} against {ref['seeds']}"
+            out[label] = f"not paired: [seed, runs] {r['seeds']} against {ref['seeds']}"
         else:
             out[label] = paired_difference(ref["final_per_run"], r["final_per_run"]) | {
                 "seeds_checked": "seeds" in r and "seeds" in ref}
@@ -233,10 +235,11 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
         rows[label] = pool([read_curve(d, args.metric) for d in dirs], label).row()
     if not rows:
         parser.error("expected at least one LABEL=RUN_DIR block or --kept FILE.json")
+    pairs = None if args.paired is None else paired(rows, args.paired)  # a bad label stops before any output
     print(table(rows))
-    if args.paired is not None:
+    if pairs is not None:
         print()
-        print(paired_table(paired(rows, args.paired), args.paired))
+        print(paired_table(pairs, args.paired))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

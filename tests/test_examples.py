@@ -404,7 +404,7 @@ def test_benchmark_curves_pairs_blocks_run_by_run_by_hand_and_says_why_others_do
     unfinished = fake_block(tmp_path / "unfinished", steps, curve)
     rows = module.main([f"base={base}", f"new={new}", f"s8={other_seed}", f"small={small}", f"cut={unfinished}",
                         "--paired", "base"])
-    assert rows["base"]["seeds"] == [7] and "seeds" not in rows["cut"]
+    assert rows["base"]["seeds"] == [[7, 3]] and "seeds" not in rows["cut"]
     pairs = module.paired(rows, "base")
     d = pairs["new"]
     assert isinstance(d, dict) and d["differences"] == [0.1, 0.0, 0.2] and d["mean"] == 0.1
@@ -412,7 +412,7 @@ def test_benchmark_curves_pairs_blocks_run_by_run_by_hand_and_says_why_others_do
     se = (((0.1 - 0.1) ** 2 + (0.0 - 0.1) ** 2 + (0.2 - 0.1) ** 2) / 2) ** 0.5 / 3 ** 0.5  # sd 0.1 over sqrt(3)
     assert d["se"] == pytest.approx(se) and d["t"] == pytest.approx(0.1 / se)
     assert d["p"] == pytest.approx(0.2254, abs=1e-4)  # t = sqrt(3), 2 df: 1 - t / sqrt(2 + t^2) = 1 - sqrt(3/5)
-    assert pairs["s8"] == "not paired: seeds [8] against [7]"
+    assert pairs["s8"] == "not paired: [seed, runs] [[8, 3]] against [[7, 3]]"
     assert pairs["small"].startswith("not paired: 1 runs against 3")
     assert pairs["cut"] == "not paired: no final evaluation per run"
     out = capsys.readouterr().out
@@ -424,6 +424,20 @@ def test_benchmark_curves_pairs_blocks_run_by_run_by_hand_and_says_why_others_do
     assert again["old"]["seeds_checked"] is False and again["old"]["mean"] == 0.1  # a kept row without seeds
     with pytest.raises(ValueError, match=r"--paired cut: expected a block with a final evaluation per run"):
         module.paired(rows, "cut")
+    capsys.readouterr()
+    with pytest.raises(ValueError, match=r"--paired cut"):
+        module.main([f"base={base}", f"cut={unfinished}", "--paired", "cut"])
+    assert capsys.readouterr().out == ""  # refused before the first table is printed
+    # pooled blocks pair only block for block: seeds 7 (1 run) + 8 (2 runs) is not 7 (2 runs) + 8 (1 run)
+    blocks = {name: fake_block(tmp_path / name, steps, [[0.1, 0.2]] * runs, final=[0.5] * runs, env_steps=20,
+                               seed=seed) for name, seed, runs in (("p7", 7, 1), ("p8", 8, 2), ("q7", 7, 2),
+                                                                   ("q8", 8, 1), ("r7", 7, 1), ("r8", 8, 2))}
+    b = blocks
+    pooled = module.main([f"p={b['p7']},{b['p8']}", f"q={b['q7']},{b['q8']}", f"r={b['r7']},{b['r8']}"])
+    assert pooled["p"]["seeds"] == [[7, 1], [8, 2]]
+    pooled_pairs = module.paired(pooled, "p")
+    assert isinstance(pooled_pairs["q"], str) and pooled_pairs["q"].startswith("not paired: [seed, runs]")
+    assert isinstance(pooled_pairs["r"], dict) and pooled_pairs["r"]["seeds_checked"]
     with pytest.raises(ValueError, match=r"--paired nope: expected the label of a block, one of \['base', 'cut'"):
         module.paired(rows, "nope")
 

@@ -171,7 +171,8 @@ def test_epsilon_choice_anneals_per_episode_and_draws_at_the_chosen_actions_stat
             assert torch.allclose(d.sigma, width[:, None]) and bool(torch.isinf(d.beta).all())
         no, yes = torch.tensor([False, False]), torch.tensor([True, True])
         ex.observe(Transition(s0, ParamAction(torch.tensor([0, 0]), torch.zeros(2, 1)), torch.zeros(2), s0, yes, no))
-        assert torch.allclose(ex.stats()["explore/epsilon"], ex.epsilon_now())
+        after = 0.8 + (0.2 - 0.8) * min((episode + 1) / 2, 1.0)  # one more episode done
+        assert torch.allclose(ex.stats()["explore/epsilon"], torch.full((2,), after))
     assert ex.episodes.tolist() == [3, 3]
     wide, narrow = ex.sigma_of(torch.tensor([1, 1]))[0], ex.sigma_of(torch.tensor([0, 0]))[0]
     assert wide[1] > narrow[1]  # the widened (s1, a1) is the width its draws used above
@@ -197,13 +198,49 @@ def test_epsilon_choice_random_params_uniform_on_random_choices_and_old_checkpoi
     assert torch.equal(new.m, old.m) and torch.equal(new.m_sa, old.m_sa)
 
 
-def test_softmax_choice_draws_as_before_and_counts_no_episodes():
+def test_softmax_choice_draws_as_before_the_option_and_counts_no_episodes():
+    """The numbers the explorer drew before choice existed (the code of 19ed260, same seed and inputs)."""
     space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
-    a = MetaStateExplorer(2, 3, 1, states=2)
-    obs, q, theta = torch.eye(2), torch.arange(6.0).view(2, 3), torch.zeros(2, 3, 1)
-    got = a.act(obs, q, theta, space, torch.Generator().manual_seed(4))
-    from torchparam.explore.base import ExplorationModule
-    want = ExplorationModule.act(a, obs, q, theta, space, torch.Generator().manual_seed(4))  # the base's sampling
-    assert torch.equal(got.action.action, want.action.action) and torch.equal(got.action.param, want.action.param)
-    a.observe(Transition(obs, got.action, torch.ones(2), obs, torch.tensor([True, True]), torch.tensor([False, False])))
+    a = MetaStateExplorer(2, 3, 1, states=2, sigma_max=0.5, sigma_zero=0.2)
+    obs, q = torch.eye(2), torch.tensor([[0.0, 0.5, 0.2], [0.3, 0.1, 0.0]])
+    theta = torch.tensor([[[0.1], [0.2], [0.3]], [[0.4], [0.5], [0.6]]])
+    gen = torch.Generator().manual_seed(4)
+    before = [([2, 0], [0.014796, 0.580786]), ([1, 2], [0.026249, 0.544851]), ([1, 0], [0.127697, 0.493629])]
+    for action, param in before:
+        d = a.act(obs, q, theta, space, gen)
+        assert d.action.action.tolist() == action
+        assert torch.allclose(d.action.param.flatten(), torch.tensor(param), atol=1e-6)
+        assert torch.allclose(d.probs, torch.softmax(5.0 * q, dim=1))  # beta(s) = b0 = 5 at m = 0
+    a.observe(Transition(obs, d.action, torch.ones(2), obs, torch.tensor([True, True]), torch.tensor([False, False])))
     assert a.episodes.tolist() == [0, 0] and "explore/epsilon" not in a.stats()
+
+
+@pytest.mark.parametrize("terminated, truncated", [([True, False], [False, False]), ([False, False], [False, True])])
+def test_epsilon_choice_counts_terminated_and_truncated_episodes_alike(terminated, truncated):
+    ex = MetaStateExplorer(2, 2, 1, states=1, choice="epsilon", epsilon_initial=1.0, epsilon_final=0.0,
+                           epsilon_episodes=4)
+    obs = torch.ones(2, 1)
+    ex.observe(Transition(obs, ParamAction(torch.tensor([0, 1]), torch.zeros(2, 1)), torch.zeros(2), obs,
+                          torch.tensor(terminated), torch.tensor(truncated)))
+    ended = [t or u for t, u in zip(terminated, truncated)]
+    assert ex.episodes.tolist() == [int(e) for e in ended]
+    assert ex.stats()["explore/epsilon"].tolist() == [0.75 if e else 1.0 for e in ended]  # 1 - 1/4 per episode
+
+
+def test_one_state_epsilon_choice_equals_the_meta_explorers():
+    kw = dict(reading="integrated", tau1=3.0, tau2=7.0, mu=0.5, g=2.0, sigma_max=0.5, sigma_zero=0.2,
+              choice="epsilon", epsilon_initial=0.9, epsilon_final=0.1, epsilon_episodes=5, random_params=True)
+    meta, state = MetaExplorer(3, 2, 1, **kw), MetaStateExplorer(3, 2, 1, states=1, sigma_per_action=False, **kw)
+    space = ParamActionSpace.uniform(2, 1, -1.0, 1.0)
+    g, ga, gb = torch.Generator().manual_seed(0), torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
+    obs, theta = torch.ones(3, 1), torch.zeros(3, 2, 1)
+    for _ in range(30):
+        q = torch.randn(3, 2, generator=g)
+        a, b = meta.act(obs, q, theta, space, ga), state.act(obs, q, theta, space, gb)
+        assert torch.equal(a.action.action, b.action.action) and torch.allclose(a.action.param, b.action.param)
+        assert torch.allclose(a.sigma, b.sigma) and torch.allclose(a.probs, b.probs)
+        reward, done = torch.randn(3, generator=g), torch.rand(3, generator=g) < 0.3
+        for ex in (meta, state):
+            ex.observe(Transition(obs, a.action, reward, obs, done, torch.zeros(3, dtype=torch.bool)))
+        assert torch.equal(meta.episodes, state.episodes) and torch.allclose(meta.epsilon_now(), state.epsilon_now())
+    assert int(meta.episodes.sum()) > 10  # the schedule moved

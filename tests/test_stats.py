@@ -39,6 +39,8 @@ def test_paired_difference_without_spread_has_no_test_and_blocks_of_other_sizes_
     assert one["differences"] == [0.2] and one["ahead"] == 1 and one["se"] is one["t"] is one["p"] is None
     same = paired_difference([0.1, 0.2], [0.2, 0.3])  # every pair 0.1 apart: sd 0
     assert same["mean"] == 0.1 and same["se"] is None
+    three = paired_difference([0.0, 0.0, 0.0], [0.1, 0.1, 0.1])  # the mean of three 0.1s is not 0.1 in floats
+    assert three["se"] is three["t"] is three["p"] is None and three["ahead"] == 3
     worse = paired_difference([0.5, 0.6, 0.7, 0.8], [0.4, 0.6, 0.5, 0.9])
     assert (worse["ahead"], worse["behind"]) == (1, 2) and worse["mean"] == pytest.approx(-0.05)
     with pytest.raises(ValueError, match="same number of runs .* got 2 and 3"):

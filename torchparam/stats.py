@@ -4,7 +4,8 @@ On the run axis, two trainings with the same ``seed``, ``runs`` and networks sta
 weights (one generator draws every run's), so a change to the exploration or the learner can be read run
 by run: the differences of the pairs carry less of the seeds' spread than the two means do. The test is
 Student's paired t (two-sided), with its p computed exactly for the integer degrees of freedom of R - 1
-pairs (Abramowitz & Stegun 26.7.3 and 26.7.4), so no statistics package is needed.
+pairs (Abramowitz & Stegun 26.7.3 and 26.7.4; to about 1e-15 absolute, so p below that reads 0), so no
+statistics package is needed.
 """
 
 from __future__ import annotations
@@ -69,9 +70,7 @@ def paired_difference(base: Sequence[float], other: Sequence[float]) -> dict:
     mean = sum(diffs) / n
     out: dict = {"runs": n, "differences": diffs, "mean": round(mean, 12), "ahead": sum(d > 0 for d in diffs),
                  "behind": sum(d < 0 for d in diffs), "se": None, "t": None, "p": None}
-    if n > 1:
-        sd = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1))
-        if sd > 0:
-            se = sd / math.sqrt(n)
-            out |= {"se": se, "t": mean / se, "p": two_sided_t_p(mean / se, n - 1)}
+    if n > 1 and max(diffs) != min(diffs):  # equal differences: a mean's rounding is no spread to test against
+        se = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1)) / math.sqrt(n)
+        out |= {"se": se, "t": mean / se, "p": two_sided_t_p(mean / se, n - 1)}
     return out

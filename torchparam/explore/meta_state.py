@@ -254,7 +254,7 @@ class MetaStateExplorer(ExplorationModule):
         sigma = self.sigma_of(state).unsqueeze(-1).expand(-1, -1, self.num_params)
         if self.choice == "epsilon":  # beta(s) is not in force: inf, as explorer=epsilon_ou reports it
             probs = epsilon_greedy_probs(q, self.epsilon_now())
-            return Exploration(probs.log(), sigma, torch.full((q.shape[0],), float("inf"), device=q.device))
+            return Exploration(probs.log(), sigma, torch.full_like(self.r_short[:, 0], float("inf")))
         beta = self.beta_of(state)
         return Exploration(boltzmann_logits(q, beta, self.clamp), sigma, beta)
 

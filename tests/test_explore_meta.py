@@ -9,7 +9,7 @@ from hydra import compose, initialize_config_dir
 
 from torchparam.config import build, register_configs
 from torchparam.explore import MetaExplorer
-from torchparam.explore.base import Transition
+from torchparam.explore.base import Transition, fill_missing_buffers
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
@@ -334,6 +334,18 @@ def test_meta_checkpoint_from_before_the_choice_loads_with_the_configs_epsilon()
     new.load_state_dict(state)
     assert torch.allclose(new.epsilon_final, torch.tensor([0.05, 0.05])) and new.episodes.tolist() == [0, 0]
     assert torch.equal(new.m, old.m)
+
+
+def test_fill_missing_buffers_zeroes_counters_keeps_config_values_and_leaves_present_ones():
+    ex = MetaExplorer(2, 6, 1, choice="epsilon", epsilon_final=0.05)
+    ex.episodes.fill_(7)
+    state = {"x.m": torch.tensor([3.0, 4.0]), "x.episodes": torch.tensor([1, 2])}
+    fill_missing_buffers(ex, state, "x.", zero=("episodic", "episodes"), kept=("epsilon_final",))
+    assert state["x.episodes"].tolist() == [1, 2]  # present: untouched
+    assert torch.equal(state["x.episodic"], torch.zeros_like(ex.episodic))
+    assert torch.equal(state["x.epsilon_final"], ex.epsilon_final)
+    assert state["x.epsilon_final"].data_ptr() != ex.epsilon_final.data_ptr()  # a copy, not the live buffer
+    assert set(state) == {"x.m", "x.episodes", "x.episodic", "x.epsilon_final"}
 
 
 def test_meta_epsilon_choice_from_the_command_line_config():

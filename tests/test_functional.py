@@ -127,3 +127,12 @@ def test_epsilon_explore_draws_the_uniform_then_the_action_and_compares_with_eps
     assert explore.tolist() == [False, True, bool(u[2] < 0.5), bool(u[3] < 0.5)]
     assert torch.equal(action, torch.randint(5, (4,), generator=ref))
     assert torch.equal(gen.get_state(), ref.get_state())  # two draws, nothing else
+
+
+def test_linear_anneal_hand_computed_held_at_the_end_and_zero_length():
+    initial, final = torch.tensor([1.0, 1.0, 0.5]), torch.tensor([0.1, 0.1, 0.0])
+    done = torch.tensor([0, 250, 2000])
+    # 1 + (0.1 - 1) * 0 = 1; 1 - 0.9 * 250 / 1000 = 0.775; past the end: final
+    assert torch.allclose(F.linear_anneal(done, 1000, initial, final), torch.tensor([1.0, 0.775, 0.0]))
+    out = F.linear_anneal(done, 0, initial, final)
+    assert torch.equal(out, final) and out.data_ptr() != final.data_ptr()  # a copy: the caller may write it

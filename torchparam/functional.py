@@ -155,6 +155,18 @@ def epsilon_explore(epsilon: Tensor, num_actions: int, generator: torch.Generato
     return explore, draw("integers", (runs,), generator, device=dev, high=num_actions)
 
 
+def linear_anneal(done: Tensor, length: int, initial: Tensor, final: Tensor) -> Tensor:
+    """``[R]`` a linear schedule from ``initial`` to ``final`` after ``done [R]`` of ``length`` steps or episodes,
+    held at ``final`` from ``length`` on (``length`` 0: ``final`` from the start).
+
+    MP-DQN's epsilon schedule, shared by ``explorer=epsilon_ou`` and the meta explorers' ``choice=epsilon``.
+    """
+    if length == 0:
+        return final.clone()
+    frac = (done.to(initial.dtype) / length).clamp(max=1.0)
+    return initial + (final - initial) * frac
+
+
 def exponential(shape: tuple[int, ...], generator: torch.Generator | None, *, dtype: torch.dtype = torch.float32,
                 device: torch.device | str | None = None) -> Tensor:
     """Exp(1) draws: the numbers of ``torch.empty(shape).exponential_(generator)``, faster for many.

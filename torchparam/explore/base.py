@@ -71,6 +71,17 @@ class Transition(NamedTuple):
     truncated: Tensor
 
 
+def fill_missing_buffers(module: nn.Module, state_dict: dict, prefix: str, zero: tuple[str, ...] = (),
+                         kept: tuple[str, ...] = ()) -> None:
+    """Add to ``state_dict`` the buffers a checkpoint from an older version lacks, so the strict load still checks
+    the rest: ``zero`` at zero (a counter or a sum that starts anew), ``kept`` at the module's own values (the
+    config's). For a subclass's ``_load_from_state_dict``."""
+    for name in zero:
+        state_dict.setdefault(prefix + name, torch.zeros_like(getattr(module, name)))
+    for name in kept:
+        state_dict.setdefault(prefix + name, getattr(module, name).clone())
+
+
 class ExplorationModule(nn.Module):
     """Base class of exploration controllers; their state lives in buffers.
 

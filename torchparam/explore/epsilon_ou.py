@@ -9,7 +9,7 @@ from torch import Tensor
 
 from torchparam.checks import Number, integer, number, register_hparams
 from torchparam.explore.base import Decision, Exploration, ExplorationModule, Transition
-from torchparam.functional import draw, epsilon_explore, epsilon_greedy_probs, run_index
+from torchparam.functional import draw, epsilon_explore, epsilon_greedy_probs, linear_anneal, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
 
@@ -77,10 +77,7 @@ class EpsilonOUExplorer(ExplorationModule):
         """``[R]`` the epsilon of the next decision."""
         done, length = ((self.steps, self.epsilon_steps) if self.epsilon_steps > 0
                         else (self.episodes, self.epsilon_episodes))
-        if length == 0:
-            return self.epsilon_final.clone()
-        frac = (done.to(self.epsilon_initial.dtype) / length).clamp(max=1.0)
-        return self.epsilon_initial + (self.epsilon_final - self.epsilon_initial) * frac
+        return linear_anneal(done, length, self.epsilon_initial, self.epsilon_final)
 
     def _probs(self, q: Tensor) -> Tensor:
         return epsilon_greedy_probs(q, self.epsilon_now())

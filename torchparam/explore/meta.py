@@ -15,6 +15,7 @@ from torchparam.explore.base import (
     Transition,
     check_clamp,
     derived,
+    fill_missing_buffers,
 )
 from torchparam.functional import (
     LOGIT_CLAMP,
@@ -23,6 +24,7 @@ from torchparam.functional import (
     draw,
     epsilon_explore,
     epsilon_greedy_probs,
+    linear_anneal,
     meta_update,
     run_index,
     sigmoid_width,
@@ -60,14 +62,6 @@ def check_choice(choice: str, random_params: bool) -> str:
         raise ConfigError("explorer.random_params draws the parameters of epsilon's random choices: it needs "
                           f"explorer.choice=epsilon, got explorer.choice={choice}")
     return choice
-
-
-def linear_epsilon(episodes: Tensor, length: int, initial: Tensor, final: Tensor) -> Tensor:
-    """``[R]`` epsilon after ``episodes [R]`` episodes of a linear schedule over ``length`` (0: ``final``)."""
-    if length == 0:
-        return final.clone()
-    done = (episodes.to(initial.dtype) / length).clamp(max=1.0)
-    return initial + (final - initial) * done
 
 
 def act_epsilon_greedy(q: Tensor, theta: Tensor, sigma: Tensor, epsilon: Tensor, space: ParamActionSpace,
@@ -249,10 +243,8 @@ class MetaExplorer(ExplorationModule):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         """Checkpoints from before ``signal`` lack its two buffers: they read every step, with no return kept;
         those from before ``choice`` lack epsilon's: they keep the values built from the config."""
-        for name in ("episodic", "episode_return", "episodes"):
-            state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)))
-        for name in ("epsilon_initial", "epsilon_final"):
-            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        fill_missing_buffers(self, state_dict, prefix, zero=("episodic", "episode_return", "episodes"),
+                             kept=("epsilon_initial", "epsilon_final"))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def check_hparams(self) -> None:
@@ -281,7 +273,7 @@ class MetaExplorer(ExplorationModule):
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""
-        return linear_epsilon(self.episodes, self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
+        return linear_anneal(self.episodes, self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
 
     def forward(self, obs: Tensor, q: Tensor) -> Exploration:
         self.check_q(q)

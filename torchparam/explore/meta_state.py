@@ -7,7 +7,15 @@ from torch import Tensor
 
 from torchparam.checks import Choice, Number, check_fits_memory, integer, register_hparams
 from torchparam.errors import ConfigError
-from torchparam.explore.base import SIGMA_FLOOR, Decision, Exploration, ExplorationModule, Transition, check_clamp
+from torchparam.explore.base import (
+    SIGMA_FLOOR,
+    Decision,
+    Exploration,
+    ExplorationModule,
+    Transition,
+    check_clamp,
+    fill_missing_buffers,
+)
 from torchparam.explore.meta import (
     EPSILON_HPARAMS,
     META_HPARAMS,
@@ -15,13 +23,13 @@ from torchparam.explore.meta import (
     check_choice,
     check_readings,
     check_width,
-    linear_epsilon,
 )
 from torchparam.functional import (
     LOGIT_CLAMP,
     affine_beta,
     boltzmann_logits,
     epsilon_greedy_probs,
+    linear_anneal,
     meta_update,
     sigmoid_width,
 )
@@ -190,14 +198,12 @@ class MetaStateExplorer(ExplorationModule):
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         """Checkpoints from before ``choice`` lack epsilon's buffers: they keep the config's values, 0 episodes."""
-        state_dict.setdefault(prefix + "episodes", torch.zeros_like(self.episodes))
-        for name in ("epsilon_initial", "epsilon_final"):
-            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        fill_missing_buffers(self, state_dict, prefix, zero=("episodes",), kept=("epsilon_initial", "epsilon_final"))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""
-        return linear_epsilon(self.episodes, self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
+        return linear_anneal(self.episodes, self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
 
     # ---- which state ---------------------------------------------------------------------------
     def state_of(self, obs: Tensor, learn: bool = False) -> Tensor:

@@ -14,7 +14,9 @@ standard error, Student's paired t and two-sided p, how many runs ahead): blocks
 ``runs`` (and the same networks) start run r from the same weights, so only what changed differs. A block of
 another size, or of other seeds (``seeds``: the ``[seed, runs]`` of each block pooled into a row, read from
 ``summary.json``; kept rows from before this option have none, and are paired unchecked), is listed as not
-paired, with the reason.
+paired, with the reason. ``--paired-at STEP`` (repeatable, with ``--paired``) pairs the curves' points at STEP
+the same way, one table per step: the 100 greedy episodes of a curve point are a noisier measure than the
+final 1000, and the pairing removes what the starting weights share.
 
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 hydra.run.dir=outputs/preset
     python -m torchparam.run experiment=bench_goal runs=3 seed=21000 steps=75000 explorer=meta_state \\
@@ -24,6 +26,8 @@ paired, with the reason.
     python examples/benchmark_curves.py --kept outputs/goal_curves.json fixed=outputs/fixed \\
         --figure outputs/goal_curves_3.png --json outputs/goal_curves_3.json
     python examples/benchmark_curves.py preset=outputs/preset meta_state=outputs/meta_state --paired preset
+    python examples/benchmark_curves.py preset=outputs/preset meta_state=outputs/meta_state --paired preset \\
+        --paired-at 25000 --paired-at 50000
 """
 
 from __future__ import annotations
@@ -164,38 +168,57 @@ def table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def paired(rows: dict[str, dict], base: str) -> dict[str, dict | str]:
-    """Every other row's final evaluation minus ``base``'s, run by run, or the reason it does not pair.
+def paired(rows: dict[str, dict], base: str, at: int | None = None) -> dict[str, dict | str]:
+    """Every other row's final evaluation (or with ``at``, its curve point at step ``at``) minus ``base``'s,
+    run by run, or the reason it does not pair.
 
     Raises:
-        ValueError: naming ``--paired``, when ``base`` is not a row or has no final evaluation.
+        ValueError: naming ``--paired`` (or ``--paired-at``), when ``base`` is not a row, or has no final
+            evaluation per run (no per-run curve point at ``at``).
     """
     if base not in rows:
         raise ValueError(f"--paired {base}: expected the label of a block, one of {sorted(rows)}")
     ref = rows[base]
-    if "final_per_run" not in ref:
-        raise ValueError(f"--paired {base}: expected a block with a final evaluation per run (summary.json's "
-                         f"final_greedy_*_per_run), got none")
+    ref_values = per_run_values(ref, at)
+    if isinstance(ref_values, str):
+        if at is None:
+            raise ValueError(f"--paired {base}: expected a block with a final evaluation per run (summary.json's "
+                             f"final_greedy_*_per_run), got none")
+        raise ValueError(f"--paired-at {at}: expected block {base!r} to have a per-run curve point at that step, "
+                         f"got {ref_values}")
     out: dict[str, dict | str] = {}
     for label, r in rows.items():
         if label == base:
             continue
-        if "final_per_run" not in r:
-            out[label] = "not paired: no final evaluation per run"
+        values = per_run_values(r, at)
+        if isinstance(values, str):
+            out[label] = f"not paired: {values}"
         elif r["runs"] != ref["runs"]:
             out[label] = (f"not paired: {r['runs']} runs against {ref['runs']} (blocks of other sizes start "
                           "from other weights)")
         elif "seeds" in r and "seeds" in ref and r["seeds"] != ref["seeds"]:
             out[label] = f"not paired: [seed, runs] {r['seeds']} against {ref['seeds']}"
         else:
-            out[label] = paired_difference(ref["final_per_run"], r["final_per_run"]) | {
-                "seeds_checked": "seeds" in r and "seeds" in ref}
+            out[label] = paired_difference(ref_values, values) | {"seeds_checked": "seeds" in r and "seeds" in ref}
     return out
 
 
-def paired_table(pairs: dict[str, dict | str], base: str) -> str:
-    """A Markdown table of :func:`paired`'s differences."""
-    lines = [f"| block minus {base} | per run | mean (se) | t | p (two-sided) | ahead / behind |",
+def per_run_values(row: dict, at: int | None) -> list[float] | str:
+    """The row's final evaluation per run (``at`` None) or its curve point at step ``at`` per run, or why not."""
+    if at is None:
+        return row["final_per_run"] if "final_per_run" in row else "no final evaluation per run"
+    if "per_run" not in row:
+        return "no per-run curve (a kept row from before per-run curves were kept)"
+    if at not in row["steps"]:
+        return f"no curve point at step {at:,} (its steps: {row['steps']})"
+    i = row["steps"].index(at)
+    return [run[i] for run in row["per_run"]]
+
+
+def paired_table(pairs: dict[str, dict | str], base: str, at: int | None = None) -> str:
+    """A Markdown table of :func:`paired`'s differences (``at``: of the curve point at that step)."""
+    what = "final" if at is None else f"at {at:,} steps"
+    lines = [f"| block minus {base}, {what} | per run | mean (se) | t | p (two-sided) | ahead / behind |",
              "| --- | --- | --- | --- | --- | --- |"]
     for label, d in pairs.items():
         if isinstance(d, str):
@@ -219,7 +242,11 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser.add_argument("--json", type=Path, default=None, help="the plotted numbers, to keep beside the figure")
     parser.add_argument("--paired", default=None, metavar="LABEL",
                         help="also the other blocks' final evaluations minus LABEL's, run by run")
+    parser.add_argument("--paired-at", type=int, action="append", default=[], metavar="STEP",
+                        help="with --paired, the same for the curve points at STEP (repeatable)")
     args = parser.parse_args(argv)
+    if args.paired_at and args.paired is None:
+        parser.error(f"--paired-at {args.paired_at[0]}: expected --paired LABEL too (the block to subtract)")
     rows: dict[str, dict] = {}
 
     def claim(label: str, source: str) -> None:
@@ -235,11 +262,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
         rows[label] = pool([read_curve(d, args.metric) for d in dirs], label).row()
     if not rows:
         parser.error("expected at least one LABEL=RUN_DIR block or --kept FILE.json")
-    pairs = None if args.paired is None else paired(rows, args.paired)  # a bad label stops before any output
+    # a bad label or step stops before any output
+    tables = [] if args.paired is None else [(at, paired(rows, args.paired, at)) for at in args.paired_at + [None]]
     print(table(rows))
-    if pairs is not None:
+    for at, pairs in tables:
         print()
-        print(paired_table(pairs, args.paired))
+        print(paired_table(pairs, args.paired, at))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

@@ -442,6 +442,40 @@ def test_benchmark_curves_pairs_blocks_run_by_run_by_hand_and_says_why_others_do
         module.paired(rows, "nope")
 
 
+def test_benchmark_curves_pairs_curve_points_at_a_step_and_refuses_a_step_the_base_lacks(tmp_path, capsys):
+    module = load("benchmark_curves")
+    base = fake_block(tmp_path / "base", [10, 20], [[0.1, 0.2], [0.3, 0.4], [0.5, 0.5]], final=[0.5, 0.6, 0.7],
+                      env_steps=20, seed=7)
+    new = fake_block(tmp_path / "new", [10, 20], [[0.2, 0.2], [0.3, 0.6], [0.4, 0.9]], final=[0.5, 0.6, 0.7],
+                     env_steps=20, seed=7)
+    late = fake_block(tmp_path / "late", [15, 20], [[0.1, 0.2]] * 3, env_steps=20, seed=7)
+    rows = module.main([f"base={base}", f"new={new}", f"late={late}", "--paired", "base", "--paired-at", "10",
+                        "--paired-at", "20"])
+    at10 = module.paired(rows, "base", at=10)
+    d = at10["new"]
+    assert isinstance(d, dict) and d["differences"] == pytest.approx([0.1, 0.0, -0.1]) and d["mean"] == pytest.approx(0)
+    assert (d["ahead"], d["behind"]) == (1, 1)
+    assert at10["late"].startswith("not paired: no curve point at step 10")
+    at20 = module.paired(rows, "base", at=20)["new"]
+    assert isinstance(at20, dict) and at20["differences"] == pytest.approx([0.0, 0.2, 0.4])
+    assert module.paired(rows, "base", at=20)["late"]["differences"] == pytest.approx([0.0, -0.2, -0.3])
+    out = capsys.readouterr().out
+    assert out.index("| block minus base, at 10 steps |") < out.index("| block minus base, at 20 steps |") \
+        < out.index("| block minus base, final |")
+    assert "| new | +0.100, +0.000, -0.100 | +0.000 (0.058) |" in out
+    with pytest.raises(ValueError, match=r"--paired-at 15: expected block 'base' to have a per-run curve point at "
+                                         r"that step, got no curve point at step 15 \(its steps: \[10, 20\]\)"):
+        module.main([f"base={base}", f"new={new}", "--paired", "base", "--paired-at", "15"])
+    assert capsys.readouterr().out == ""  # refused before the first table is printed
+    kept = {"old": {k: v for k, v in rows["new"].items() if k != "per_run"}}
+    (tmp_path / "old.json").write_text(json.dumps(kept))
+    again = module.main(["--kept", str(tmp_path / "old.json"), f"base={base}"])
+    assert module.paired(again, "base", at=10)["old"].startswith("not paired: no per-run curve")
+    with pytest.raises(SystemExit):
+        module.main([f"base={base}", "--paired-at", "10"])
+    assert "--paired-at 10: expected --paired LABEL too" in capsys.readouterr().err
+
+
 def test_benchmark_curves_names_what_a_directory_lacks(tmp_path):
     module = load("benchmark_curves")
     with pytest.raises(ValueError, match="found none"):

@@ -183,7 +183,7 @@ def paired(rows: dict[str, dict], base: str, at: int | None = None) -> dict[str,
     if isinstance(ref_values, str):
         if at is None:
             raise ValueError(f"--paired {base}: expected a block with a final evaluation per run (summary.json's "
-                             f"final_greedy_*_per_run), got none")
+                             f"final_greedy_*_per_run), got {'none' if 'final_per_run' not in ref else ref_values}")
         raise ValueError(f"--paired-at {at}: expected block {base!r} to have a per-run curve point at that step, "
                          f"got {ref_values}")
     out: dict[str, dict | str] = {}
@@ -206,9 +206,17 @@ def paired(rows: dict[str, dict], base: str, at: int | None = None) -> dict[str,
 def per_run_values(row: dict, at: int | None) -> list[float] | str:
     """The row's final evaluation per run (``at`` None) or its curve point at step ``at`` per run, or why not."""
     if at is None:
-        return row["final_per_run"] if "final_per_run" in row else "no final evaluation per run"
+        if "final_per_run" not in row:
+            return "no final evaluation per run"
+        if len(row["final_per_run"]) != row["runs"]:
+            return f"a final evaluation of {len(row['final_per_run'])} runs in a row of {row['runs']} runs"
+        return row["final_per_run"]
     if "per_run" not in row:
         return "no per-run curve (a kept row from before per-run curves were kept)"
+    if len(row["per_run"]) != row["runs"]:
+        return f"a per-run curve of {len(row['per_run'])} runs in a row of {row['runs']} runs"
+    if any(len(run) != len(row["steps"]) for run in row["per_run"]):
+        return f"a per-run curve with rows of other lengths than its {len(row['steps'])} steps"
     if at not in row["steps"]:
         return f"no curve point at step {at:,} (its steps: {row['steps']})"
     i = row["steps"].index(at)
@@ -262,12 +270,19 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
         rows[label] = pool([read_curve(d, args.metric) for d in dirs], label).row()
     if not rows:
         parser.error("expected at least one LABEL=RUN_DIR block or --kept FILE.json")
-    # a bad label or step stops before any output
-    tables = [] if args.paired is None else [(at, paired(rows, args.paired, at)) for at in args.paired_at + [None]]
+    # a bad label or step stops before any output; with --paired-at, a base stopped before its final evaluation
+    # still pairs its curve points
+    steps: list[int | None] = list(dict.fromkeys(args.paired_at))
+    no_final = args.paired in rows and "final_per_run" not in rows[args.paired]
+    if args.paired is not None and not (steps and no_final):
+        steps.append(None)
+    tables = [] if args.paired is None else [(at, paired(rows, args.paired, at)) for at in steps]
     print(table(rows))
     for at, pairs in tables:
         print()
         print(paired_table(pairs, args.paired, at))
+    if tables and steps[-1] is not None:
+        print(f"\n(no final table: block {args.paired!r} has no final evaluation per run)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

@@ -467,10 +467,26 @@ def test_benchmark_curves_pairs_curve_points_at_a_step_and_refuses_a_step_the_ba
                                          r"that step, got no curve point at step 15 \(its steps: \[10, 20\]\)"):
         module.main([f"base={base}", f"new={new}", "--paired", "base", "--paired-at", "15"])
     assert capsys.readouterr().out == ""  # refused before the first table is printed
-    kept = {"old": {k: v for k, v in rows["new"].items() if k != "per_run"}}
+    kept = {"old": {k: v for k, v in rows["new"].items() if k != "per_run"},
+            "short": rows["new"] | {"per_run": rows["new"]["per_run"][:2]},
+            "ragged": rows["new"] | {"per_run": [[0.1], [0.2, 0.3], [0.4, 0.5]]},
+            "cut_final": rows["new"] | {"final_per_run": [0.5, 0.6]}}
     (tmp_path / "old.json").write_text(json.dumps(kept))
     again = module.main(["--kept", str(tmp_path / "old.json"), f"base={base}"])
-    assert module.paired(again, "base", at=10)["old"].startswith("not paired: no per-run curve")
+    at10 = module.paired(again, "base", at=10)
+    assert at10["old"].startswith("not paired: no per-run curve")
+    assert at10["short"] == "not paired: a per-run curve of 2 runs in a row of 3 runs"
+    assert at10["ragged"] == "not paired: a per-run curve with rows of other lengths than its 2 steps"
+    assert module.paired(again, "base")["cut_final"] == "not paired: a final evaluation of 2 runs in a row of 3 runs"
+    # a base stopped before its final evaluation still pairs its curve points, once per step asked
+    cut = fake_block(tmp_path / "cut", [10, 20], [[0.1, 0.2]] * 3)
+    capsys.readouterr()
+    module.main([f"cut={cut}", f"new={new}", "--paired", "cut", "--paired-at", "10", "--paired-at", "10"])
+    out = capsys.readouterr().out
+    assert out.count("| block minus cut, at 10 steps |") == 1 and "| block minus cut, final |" not in out
+    assert "(no final table: block 'cut' has no final evaluation per run)" in out
+    with pytest.raises(ValueError, match=r"--paired cut: expected a block with a final evaluation per run"):
+        module.main([f"cut={cut}", f"new={new}", "--paired", "cut"])
     with pytest.raises(SystemExit):
         module.main([f"base={base}", "--paired-at", "10"])
     assert "--paired-at 10: expected --paired LABEL too" in capsys.readouterr().err

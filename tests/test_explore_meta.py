@@ -339,13 +339,14 @@ def test_meta_checkpoint_from_before_the_choice_loads_with_the_configs_epsilon()
 def test_fill_missing_buffers_zeroes_counters_keeps_config_values_and_leaves_present_ones():
     ex = MetaExplorer(2, 6, 1, choice="epsilon", epsilon_final=0.05)
     ex.episodes.fill_(7)
+    ex.episode_return.fill_(3.0)  # the module's own values are not what a missing counter starts from
     state = {"x.m": torch.tensor([3.0, 4.0]), "x.episodes": torch.tensor([1, 2])}
-    fill_missing_buffers(ex, state, "x.", zero=("episodic", "episodes"), kept=("epsilon_final",))
+    fill_missing_buffers(ex, state, "x.", zero=("episode_return", "episodes"), kept=("epsilon_final",))
     assert state["x.episodes"].tolist() == [1, 2]  # present: untouched
-    assert torch.equal(state["x.episodic"], torch.zeros_like(ex.episodic))
+    assert state["x.episode_return"].tolist() == [0.0, 0.0]
     assert torch.equal(state["x.epsilon_final"], ex.epsilon_final)
     assert state["x.epsilon_final"].data_ptr() != ex.epsilon_final.data_ptr()  # a copy, not the live buffer
-    assert set(state) == {"x.m", "x.episodes", "x.episodic", "x.epsilon_final"}
+    assert set(state) == {"x.m", "x.episodes", "x.episode_return", "x.epsilon_final"}
 
 
 def test_meta_epsilon_choice_from_the_command_line_config():

@@ -44,6 +44,8 @@ def test_greedy_takes_the_best_action_with_the_actors_parameters():
     action = agent.greedy(obs)
     assert torch.equal(action.action, q.argmax(1))
     assert torch.equal(action.param, theta[torch.arange(2), action.action])
+    ref = agent.learner.act(obs, explore=False)  # the learner's own greedy path: each action its own slots
+    assert torch.equal(action.action, ref.action) and torch.equal(action.param, ref.param)
 
 
 def test_its_state_dict_continues_the_learning_exactly():
@@ -61,9 +63,16 @@ def test_its_state_dict_continues_the_learning_exactly():
     for _ in range(20):
         a.step()
         b.step()
-    for pa, pb in zip(a.agent.learner.state_dict().values(), b.agent.learner.state_dict().values()):
+    la, lb = a.agent.learner, b.agent.learner
+    assert (la.updates, la.calls) == (lb.updates, lb.calls) == (150 + 20 - 128 + 1,) * 2
+    for pa, pb in zip(la.state_dict().values(), lb.state_dict().values()):
         if isinstance(pa, torch.Tensor):
             assert torch.equal(pa, pb)
+    for opt in ("q_optimizer", "actor_optimizer"):
+        sa, sb = getattr(la, opt).state_dict()["state"], getattr(lb, opt).state_dict()["state"]
+        assert sa.keys() == sb.keys() and sa
+        for key in sa:
+            assert all(torch.equal(torch.as_tensor(sa[key][k]), torch.as_tensor(sb[key][k])) for k in sa[key])
 
 
 def test_the_paper_explorers_drive_it_too():
@@ -146,10 +155,12 @@ def test_the_policy_state_is_the_greedy_policy_and_goes_back_exactly():
     with torch.no_grad():
         for p in agent.learner.actor.parameters():
             p.add_(1.0)
+        agent.learner.q.out.bias.add_(torch.tensor([0.0, 5.0, -5.0]))  # the Q-head moved too
     assert not torch.equal(agent.greedy(obs).param, before.param)
     agent.load_policy_state(kept)
     after = agent.greedy(obs)
     assert torch.equal(after.action, before.action) and torch.equal(after.param, before.param)
+    assert all(torch.equal(v, kept[k]) for k, v in agent.policy_state().items())  # every weight back, Q's too
     live = agent.learner.q.out.weight.detach().clone()
     kept["q.out.weight"].add_(1.0)  # a copy: changing it leaves the agent alone
     assert torch.equal(agent.learner.q.out.weight, live)

@@ -68,12 +68,14 @@ def test_the_sink_scores_success_and_keeps_a_curve_that_a_resume_continues():
     assert ev.results["final_greedy_return_sd_over_runs"] == 0.5
     assert ev.results["final_greedy_success_sd_over_runs"] == 0.5
     saved = ev.arrays()
-    assert saved["eval_step"].tolist() == [10, 20, 30] and saved["eval_greedy_return"].shape == (2, 3)
+    assert saved["eval_step"].tolist() == [10, 20, 30] and saved["eval_greedy_return"].tolist() == [[1.0] * 3,
+                                                                                                       [2.0] * 3]
     # run 0 returns 1 (below 2), run 1 returns 2: every point's successes, as the final score's
     assert saved["eval_greedy_success"].tolist() == [[0.0] * 3, [1.0] * 3]
     again = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, success_return=2.0)
     again.load(saved, upto=20)
     assert again.curve_steps == [10, 20] and [c.tolist() for c in again.curve_success] == [[0.0, 1.0]] * 2
+    assert [c.tolist() for c in again.curve] == [[1.0, 2.0]] * 2  # the returns come back too
     older = {k: v for k, v in saved.items() if k != "eval_greedy_success"}  # a run saved before successes
     again.load(older, upto=20)
     assert len(again.curve_success) == 2 and np.isnan(np.stack(again.curve_success)).all()
@@ -99,10 +101,11 @@ def test_a_resume_refuses_a_saved_curve_of_the_wrong_shape(change, match):
         GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, success_return=1.0).load(saved, upto=30, runs=2)
 
 
-def test_an_interrupted_or_failed_run_reports_no_final_score():
+@pytest.mark.parametrize("status", ["interrupted", "failed"])
+def test_an_interrupted_or_failed_run_reports_no_final_score(status):
     ev = GreedyEvaluation(lambda: Countdown(1), seed=0, final_episodes=5)
     exp = type("Exp", (), {"agent": Always(1, 1), "t": 7})()
-    ev.on_end(exp, "interrupted")
+    ev.on_end(exp, status)
     assert ev.results == {"env_steps": 7}
 
 
@@ -216,6 +219,11 @@ def test_keep_best_keeps_each_learners_earliest_best_point_and_scores_it_at_the_
     again = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, success_return=1.0, keep_best=True)
     again.load(saved, upto=50, runs=2)
     assert again.best_step.tolist() == [10, 20] and again.best_policy["w"].tolist() == [1, 1]
+    assert again.best_score.tolist() == [1.0, 1.0]
+    exp.agent.w, exp.t = torch.tensor([1, 0]), 60  # at 60: a tie for run 0, worse for run 1
+    again.on_steps(exp, 50, 10)
+    assert again.curve_steps[-1] == 60 and again.best_step.tolist() == [10, 20]  # the saved points stay best
+    assert again.best_policy["w"].tolist() == [1, 1]
 
 
 def test_keep_best_ranks_by_return_without_success_and_by_the_learners_runs_in_shared_mode():

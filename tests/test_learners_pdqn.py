@@ -111,8 +111,7 @@ def test_candidate_values_are_q_values_of_every_state_candidate_pair():
         gen = torch.Generator().manual_seed(7)
         obs, params = torch.randn(2, 3, 2, generator=gen), torch.randn(2, 3, 5, 3, generator=gen)
         got = learner.candidate_values(learner.q, obs, params)
-        want = learner.q_values(learner.q, obs.unsqueeze(2).expand(2, 3, 5, 2).reshape(2, 15, 2),
-                                params.reshape(2, 15, 3)).reshape(2, 3, 5, 3)
+        want = torch.stack([learner.q_values(learner.q, obs, params[:, :, c]) for c in range(5)], dim=2)
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5, msg=f"multipass={multipass}")
         assert not got.requires_grad
 
@@ -536,7 +535,7 @@ def test_value_bounds_keep_a_diverging_head_out_of_its_targets():
         learner.q_target.out.bias.fill_(5.0)  # Q' = 5 everywhere
     obs = torch.randn(1, 8, 2, generator=torch.Generator().manual_seed(0))
     values = learner.next_values(obs)
-    assert bool((values <= 1.0).all())
+    assert torch.equal(values, torch.ones_like(values))  # clamped to the upper bound, not below it
     unbounded = _learner(1, gamma=0.9)
     unbounded.q_target.load_state_dict(learner.q_target.state_dict())
     assert bool((unbounded.next_values(obs) > 1.0).all())
@@ -596,11 +595,29 @@ def test_shared_mode_pools_every_streams_share_into_one_minibatch():
     learner = _learner(4, shared=True, batch_size=10, learning_starts=10)
     seen = []
     learner.replay.sample = lambda n, g=None, _sample=learner.replay.sample: seen.append(n) or _sample(n, g)
+    fitted = []
+    learner._fit_q = lambda net, opt, b, target, _fit=learner._fit_q: fitted.append(b.obs.shape) or _fit(net, opt, b,
+                                                                                                       target)
     _feed_peak = PeakTask(4)
     _train(learner, _feed_peak, 12)
     assert set(seen) == {3}  # ceil(10 / 4) per stream: a minibatch of 12
+    assert fitted and set(fitted) == {(1, 12, 2)}  # the one learner fits all four streams' shares at once
     with pytest.raises(ConfigError, match="shared must be true or false, got 1"):
         _learner(2, shared=1)
+
+
+def test_importance_weights_scale_each_transitions_squared_error_in_the_q_loss():
+    learner = _learner(2, prioritized=True)
+    _train(learner, PeakTask(2), 40)
+    b = learner.replay.sample(8, torch.Generator().manual_seed(3))
+    weight = torch.tensor([[1.0, 0.0] * 4, [0.5, 1.0] * 4])
+    b = b._replace(weight=weight)
+    target = torch.linspace(-1, 1, 16).reshape(2, 8)
+    q_before = learner.q.chosen(b.obs, b.params, b.action).detach()
+    per_run, q_sa, _ = learner._fit_q(learner.q, learner.q_optimizer, b, target)
+    torch.testing.assert_close(q_sa, q_before)
+    torch.testing.assert_close(per_run, (weight * (q_before - target) ** 2).mean(1))
+    assert not torch.allclose(per_run, ((q_before - target) ** 2).mean(1))  # the weights change it
 
 
 def test_prioritized_replay_learns_the_task_and_keeps_priorities_per_run():

@@ -56,6 +56,31 @@ def test_monte_carlo_returns_are_written_when_the_episode_ends():
     assert buf.mc_valid[0].tolist()[:4] == [True, True, True, False]
 
 
+def test_one_step_targets_stop_at_terminations_and_bootstrap_through_truncations():
+    buf = RunReplay(1, 10, obs_dim=3, param_width=2, gamma=0.9)
+    for r, term, trunc in [(1.0, False, False), (2.0, True, False), (4.0, False, True)]:
+        _add(buf, r, terminated=[term], truncated=[trunc], runs=1)
+    b = buf.sample(500, torch.Generator().manual_seed(0))
+    first = b.obs[0, :, 0]
+    for v, discount in {1.0: 0.9, 2.0: 0.0, 4.0: 0.9}.items():  # a time limit still bootstraps
+        sel = first == v
+        assert bool(sel.any())
+        assert torch.equal(b.reward[0, sel], torch.full((int(sel.sum()),), v))
+        assert torch.allclose(b.discount[0, sel], torch.tensor(discount))
+        assert torch.equal(b.next_obs[0, sel, 0], torch.full((int(sel.sum()),), v + 0.5))  # its own next state
+
+
+def test_monte_carlo_returns_of_a_second_episode_leave_the_first_and_a_wrap_invalidates():
+    buf = RunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.5)
+    _add(buf, 2.0, terminated=[True], runs=1)  # episode 1: one step
+    _add(buf, 2.0, runs=1)
+    _add(buf, 8.0, terminated=[True], runs=1)  # episode 2 starts after episode 1, not at slot 0
+    assert buf.mc_return[0, :3].tolist() == [2.0, 2 + 0.5 * 8.0, 8.0] and bool(buf.mc_valid[0, :3].all())
+    _add(buf, 1.0, runs=1)  # slot 3, open
+    _add(buf, 1.0, runs=1)  # overwrites slot 0 (episode 1): no Monte-Carlo return of the old transition stays
+    assert buf.mc_valid[0].tolist() == [False, True, True, False]
+
+
 def test_n_step_windows_at_sampling_time():
     buf = RunReplay(1, 10, obs_dim=3, param_width=2, gamma=0.5, n_step=3)
     for r, term in [(1.0, False), (2.0, False), (4.0, True), (8.0, False), (16.0, False)]:
@@ -94,6 +119,24 @@ def test_errors_name_the_problem():
     buf = RunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.9)
     with pytest.raises(ConfigError, match="empty buffer"):
         buf.sample(4)
+
+
+def test_prioritized_weights_use_beta_and_wrapped_slots_keep_their_n_step_windows():
+    buf = PrioritizedRunReplay(1, 4, obs_dim=3, param_width=2, gamma=0.5, alpha=1.0, beta=0.5, eps=1e-9, n_step=3)
+    for i in range(6):  # the last 4 (rewards 2..5) held in slots 2, 3, 0, 1: the newest, 5, in slot 1
+        _add(buf, float(i), runs=1)
+    buf.update_priorities(torch.tensor([[2, 3, 0, 1]]), torch.tensor([[1.0, 1.0, 1.0, 7.0]]))
+    b = buf.sample(20_000, torch.Generator().manual_seed(0))
+    # P = 0.1, 0.1, 0.1, 0.7; (N P)^-0.5 / max = sqrt(0.1 / P)
+    for v, w in {2.0: 1.0, 3.0: 1.0, 4.0: 1.0, 5.0: (0.1 / 0.7) ** 0.5}.items():
+        sel = b.reward[0] == v if v == 5.0 else b.obs[0, :, 0] == v
+        assert bool(sel.any())
+        torch.testing.assert_close(b.weight[0, sel], torch.full((int(sel.sum()),), w))
+    # the windows follow the logical order across the wrap: 3 -> 3 + 0.5 * 4 + 0.25 * 5, 5 alone (the newest)
+    for v, reward, discount in ((3.0, 3 + 2 + 1.25, 0.125), (4.0, 4 + 2.5, 0.25), (5.0, 5.0, 0.5)):
+        sel = b.obs[0, :, 0] == v
+        assert torch.allclose(b.reward[0, sel], torch.tensor(reward))
+        assert torch.allclose(b.discount[0, sel], torch.tensor(discount))
 
 
 def test_prioritized_draws_follow_the_priorities_and_weigh_them_back():

@@ -43,6 +43,10 @@ def test_paired_difference_without_spread_has_no_test_and_blocks_of_other_sizes_
     assert three["se"] is three["t"] is three["p"] is None and three["ahead"] == 3
     worse = paired_difference([0.5, 0.6, 0.7, 0.8], [0.4, 0.6, 0.5, 0.9])
     assert (worse["ahead"], worse["behind"]) == (1, 2) and worse["mean"] == pytest.approx(-0.05)
+    # differences -0.1, 0, -0.2, +0.1 about -0.05: squares 0.0025 + 0.0025 + 0.0225 + 0.0225 = 0.05 over 3
+    se = (0.05 / 3) ** 0.5 / 2
+    assert worse["se"] == pytest.approx(se) and worse["t"] == pytest.approx(-0.05 / se)
+    assert worse["p"] == pytest.approx(two_sided_t_p(-0.05 / se, 3))  # n - 1 = 3 degrees of freedom
     with pytest.raises(ValueError, match="same number of runs .* got 2 and 3"):
         paired_difference([0.1, 0.2], [0.1, 0.2, 0.3])
     with pytest.raises(ValueError, match="got 0 and 0"):

@@ -76,6 +76,7 @@ def test_episodic_runs_report_episode_returns_ignoring_the_steps_between_episode
                         [nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan],
                         [nan, nan, -1.0, nan, nan, nan, nan, nan, nan, nan, nan, nan]])
     lengths = np.where(np.isfinite(returns), 3, 0)
+    lengths[0, 1], lengths[0, 5] = 2, 4  # lengths 2, 4, 3, 3: the mean is 3, the extremes are not
     out = summarize({"reward": np.zeros((3, 12)), "episode_return": returns, "episode_length": lengths}, 12, 3)
     assert headline(out) == ("episode_return", pytest.approx(np.mean([4.0, -1.0])))  # run 1 ended no episode
     assert out["sd_episode_return_over_runs"] == pytest.approx(2.5)

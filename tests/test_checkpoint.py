@@ -118,7 +118,7 @@ def test_a_checkpoint_holds_the_state_but_not_the_trajectories(tmp_path):
     exp = _Exp(1.0)
     checkpoint.save_checkpoint(tmp_path / "checkpoint.pt", exp, "a: 1", 1)
     state = checkpoint.load_checkpoint(tmp_path / "checkpoint.pt")
-    assert state["format"] == 2 and "metrics" not in state
+    assert state["format"] == 2 and set(state) == set(checkpoint.KEYS) | {"path"}  # no trajectories, by any name
     assert state["recorder"] == {"keep": "all", "names": ["x"], "shared": []}
 
 
@@ -272,6 +272,9 @@ def test_resume_config_takes_the_resumable_keys_from_the_call_and_the_rest_from_
     cfg = checkpoint.resume_config(compose_config(*overrides[:-2], "runs=5"), state, overrides)
     assert (cfg.steps, cfg.checkpoint_every, cfg.progress, cfg.resume) == (90, 30, False, str(tmp_path))
     assert cfg.runs == 5 and cfg.explorer._target_.endswith("MetaExplorer")
+    # the call's own config has runs=3 and the default explorer: both come from the checkpoint
+    plain = checkpoint.resume_config(compose_config(*overrides[:-2]), state, overrides[:-1])
+    assert plain.runs == 5 and plain.explorer._target_.endswith("MetaExplorer") and plain.steps == 90
 
 
 @pytest.mark.parametrize("overrides, keys", [

@@ -32,17 +32,22 @@ def test_recorder_refuses_a_value_written_in_place_before_it_was_saved():
         rec.flush()
 
 
-def test_recorder_finds_the_first_non_finite_value_by_step_then_order_then_run():
+@pytest.mark.parametrize("bad, first", [
+    ({4: {"a": [1, 2], "b": [0]}, 5: {"a": [0]}}, ("a", 1, 4)),  # step 4: a before b, run 1 before run 2
+    ({2: {"b": [2]}, 4: {"a": [0]}}, ("b", 2, 2)),  # the earliest step wins over the watch order
+])
+def test_recorder_finds_the_first_non_finite_value_by_step_then_order_then_run(bad, first):
     rec = Recorder(runs=3, steps=10, chunk=16)
     rec.watch = ("a", "b")
     for t in range(6):
         a, b = torch.zeros(3), torch.zeros(3, 2)
-        if t == 4:
-            a[2] = float("nan")
-            b[1, 0] = float("inf")
+        for run in bad.get(t, {}).get("a", []):
+            a[run] = float("nan")
+        for run in bad.get(t, {}).get("b", []):
+            b[run, 1] = float("inf")
         rec.record(t, {"a": a, "b": b})
     rec.flush()
-    assert tuple(rec.non_finite) == ("a", 2, 4)
+    assert tuple(rec.non_finite) == first
 
 
 @pytest.mark.parametrize("chunked", [False, True])
@@ -77,7 +82,8 @@ def steps(rec, n=12, runs=3, t0=0):
 
 
 def test_mean_storage_keeps_means_quantiles_and_segment_sums_of_the_full_arrays():
-    full, mean = Recorder(3, 12, chunk=5), Recorder(3, 12, keep="mean", chunk=5, quantiles_of=["reward"])
+    # chunks of 4 against segments of 5: the second and third chunks are split at a segment's start
+    full, mean = Recorder(3, 12, chunk=4), Recorder(3, 12, keep="mean", chunk=4, quantiles_of=["reward"])
     steps(full)
     steps(mean)
     a, m = full.arrays(), mean.arrays()
@@ -86,7 +92,8 @@ def test_mean_storage_keeps_means_quantiles_and_segment_sums_of_the_full_arrays(
     assert np.allclose(m["reward_q50"][0], np.quantile(a["reward"], 0.5, axis=0))
     assert m["segment_start"].tolist() == [0, 5, 10]
     sums = m["reward_segment_sum"].reshape(3, 3)
-    assert np.allclose(sums[1], a["reward"][:, 5:10].sum(1)) and m["reward_segment_count"].tolist() == [5] * 6 + [2] * 3
+    want = np.stack([a["reward"][:, s:e].sum(1) for s, e in ((0, 5), (5, 10), (10, 12))])
+    assert np.allclose(sums, want) and m["reward_segment_count"].tolist() == [5] * 6 + [2] * 3
 
 
 @pytest.mark.parametrize("keep", ["all", "mean"])

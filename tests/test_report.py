@@ -79,7 +79,7 @@ def test_explorer_sweep_gives_one_line_per_explorer_pooling_its_seeds(tmp_path):
 
 def test_overrides_that_differ_name_the_models_and_shared_ones_do_not(tmp_path):
     for i, sigma in enumerate((10.0, 19.0, 10.0)):
-        make_job(tmp_path / str(i), seed=i, sigma=sigma,
+        make_job(tmp_path / str(i), seed=i, sigma=sigma, level=1.0 if sigma == 19.0 else 0.0,
                  overrides=[f"explorer.sigma={sigma:g}", "steps=40", f"seed={i}"])
     assert report.main([str(tmp_path), "--sort", "mean"]) == 0
     models = read_json(tmp_path / "report")["models"]
@@ -87,6 +87,8 @@ def test_overrides_that_differ_name_the_models_and_shared_ones_do_not(tmp_path):
     by_label = {m["label"]: m for m in models}
     assert by_label["fixed explorer.sigma=10"]["jobs"] == ["0", "2"]
     assert [m["mean"] for m in models] == sorted((m["mean"] for m in models), reverse=True)
+    # sigma 19's one job (seed 1, level 1) averages 2.5 + (T - 1) / 2T, sigma 10's two (seeds 0, 2) 1.5 + ...
+    assert [m["label"] for m in models] == ["fixed explorer.sigma=19", "fixed explorer.sigma=10"]
 
 
 def test_label_option_groups_jobs_by_the_chosen_config_keys(tmp_path):
@@ -143,8 +145,10 @@ def test_report_writes_png_markdown_table_and_json_with_the_same_numbers(tmp_pat
 def test_a_second_report_does_not_read_the_first_reports_outputs(tmp_path):
     make_job(tmp_path / "0")
     assert report.main([str(tmp_path)]) == 0
+    make_job(tmp_path / "report" / "decoy", seed=5)  # anything under the output folder, a job's files included
     assert report.main([str(tmp_path)]) == 0
-    assert read_json(tmp_path / "report")["models"][0]["jobs"] == ["0"]
+    r = read_json(tmp_path / "report")
+    assert [m["jobs"] for m in r["models"]] == [["0"]] and r["failed"] == []
 
 
 def test_a_single_run_directory_is_a_job_named_after_it(tmp_path):

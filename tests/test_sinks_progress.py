@@ -52,9 +52,19 @@ def test_a_resumed_run_rates_only_this_process_steps(caplog):
     assert lines == ["step 1020/1020 (100.0%), 2.0 steps/s, about 0m00s left"]
 
 
-def test_progress_false_logs_nothing(caplog):
+def test_progress_false_logs_nothing(caplog, capsys):
     clock = FakeClock()
     with caplog.at_level(logging.INFO, logger="torchparam"):
         drive(Progress(False, tty=False, interval=1.0, clock=clock), clock, seconds_per_step=5.0, steps=10)
-        drive(Progress(False, tty=True, interval=1.0, clock=clock), clock, seconds_per_step=5.0, steps=10)
+        drive(off := Progress(False, tty=True, interval=1.0, clock=clock), clock, seconds_per_step=5.0, steps=10)
     assert [r for r in caplog.records if r.name == "torchparam"] == []
+    assert off.bar is None and capsys.readouterr().err == ""  # no bar drawn on a terminal either
+
+
+def test_progress_on_a_terminal_draws_a_bar_that_counts_every_step_from_a_resume(caplog):
+    clock = FakeClock()
+    with caplog.at_level(logging.INFO, logger="torchparam"):
+        drive(bar := Progress(True, tty=True, interval=1.0, clock=clock), clock, seconds_per_step=5.0, steps=10,
+              start=4)
+    assert (bar.bar.total, bar.bar.n) == (10, 10)  # started at 4, six steps drawn
+    assert [r for r in caplog.records if r.name == "torchparam"] == []  # the bar, not log lines

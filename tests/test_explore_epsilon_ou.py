@@ -51,9 +51,22 @@ def test_ou_noise_reaches_its_stationary_spread_and_random_params_are_uniform():
         d = ex.act(torch.ones(4000, 1), q, centre, SPACE, g)
     want = sigma / math.sqrt(1 - (1 - theta_ou) ** 2)  # N(0, sigma^2 / (1 - (1 - theta)^2))
     assert d.action.param.std().item() == pytest.approx(want, rel=0.05)
-    rnd = EpsilonOUExplorer(4000, 3, 1, epsilon_initial=1.0, epsilon_final=1.0, ou_sigma=0.0, random_params=True)
-    p = rnd.act(torch.ones(4000, 1), q, centre, SPACE, g).action.param
-    assert p.min() >= -1 and p.max() <= 1 and p.std().item() == pytest.approx(2 / math.sqrt(12), rel=0.05)
+    # the noise of the executed action's own process: greedy actions 0, 1, 2 in turn across the runs
+    spread = EpsilonOUExplorer(4000, 3, 1, epsilon_initial=0.0, epsilon_final=0.0, ou_sigma=sigma)
+    greedy = torch.eye(3)[torch.arange(4000) % 3]
+    for _ in range(3):
+        d = spread.act(torch.ones(4000, 1), greedy, centre, SPACE, g)
+    a = d.action.action
+    assert torch.equal(a, torch.arange(4000) % 3)
+    assert torch.equal(d.action.param, spread.ou_state[torch.arange(4000), a].clamp(-1, 1))
+    assert not torch.equal(spread.ou_state[:, 0], spread.ou_state[:, 1])  # the processes differ per action
+    # random parameters on the random choices only: the greedy ones keep theta (0 here, without noise)
+    rnd = EpsilonOUExplorer(4000, 3, 1, epsilon_initial=0.5, epsilon_final=0.5, ou_sigma=0.0, random_params=True)
+    gen, mine = torch.Generator().manual_seed(2), torch.Generator().manual_seed(2)
+    p = rnd.act(torch.ones(4000, 1), q, centre, SPACE, gen).action.param[:, 0]
+    explore = torch.rand(4000, generator=mine) < 0.5  # the first draw of the act: explore or not
+    assert bool((p[~explore] == 0).all()) and 1800 < int(explore.sum()) < 2200
+    assert p.min() >= -1 and p.max() <= 1 and p[explore].std().item() == pytest.approx(2 / math.sqrt(12), rel=0.06)
 
 
 def test_its_state_is_in_buffers_and_bad_settings_are_refused():

@@ -268,7 +268,7 @@ def test_meta_epsilon_choice_anneals_per_episode_and_draws_at_the_meta_sigma():
     """Draw for draw against a restatement: explore-or-not, the random action, the Gaussian at G(m)."""
     space = ParamActionSpace.uniform(3, 1, -1.0, 1.0)
     ex = MetaExplorer(4, 3, 1, choice="epsilon", epsilon_initial=1.0, epsilon_final=0.2, epsilon_episodes=4,
-                      reading="direct", tau1=2.0, tau2=4.0, mu=0.5, sigma_max=0.5, sigma_zero=0.1, g=3.0)
+                      reading="direct", tau1=2.0, tau2=4.0, mu=0.5, sigma_max=0.5, sigma_zero=0.3, g=3.0)
     q = torch.tensor([[0.0, 1.0, 0.5]] * 4)
     theta = torch.tensor([[[0.1], [0.2], [0.3]]] * 4)
     obs = torch.ones(4, 1)
@@ -282,7 +282,8 @@ def test_meta_epsilon_choice_anneals_per_episode_and_draws_at_the_meta_sigma():
         explore = torch.rand(4, generator=mine) < eps
         random_action = torch.randint(0, 3, (4,), generator=mine)
         action = torch.where(explore, random_action, torch.ones(4, dtype=torch.long))
-        sigma = ex.sigma_now()
+        # G(m) = sigma_max / (1 + (sigma_max / sigma_zero - 1) exp(g m)), floored at 0.1, by hand
+        sigma = (0.5 / (1 + (0.5 / 0.3 - 1) * torch.exp(3.0 * ex.m))).clamp(min=0.1)
         center = theta[torch.arange(4), action]
         param = (center + sigma[:, None] * torch.randn(4, 1, generator=mine)).clamp(-1.0, 1.0)
         assert torch.equal(d.action.action, action) and torch.allclose(d.action.param, param)
@@ -291,7 +292,7 @@ def test_meta_epsilon_choice_anneals_per_episode_and_draws_at_the_meta_sigma():
         # one step of reward 1 (the width narrows as m rises), then the episode ends
         feed(ex, [1.0] * 4)
         feed(ex, [1.0] * 4, terminated=[True] * 4)
-    assert ex.episodes.tolist() == [6] * 4 and bool((ex.sigma_now() < 0.5).all())
+    assert ex.episodes.tolist() == [6] * 4 and bool((ex.sigma_now() < 0.3 - 1e-3).all())  # m > 0: narrower than G(0)
 
 
 def test_meta_epsilon_random_params_are_uniform_on_the_random_choices_only():

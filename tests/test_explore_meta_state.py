@@ -56,7 +56,7 @@ def test_a_reward_drop_widens_sigma_only_for_that_state_and_action():
         ex.observe(transition(s0, [1], [0.0]))
     after = {(s, a): ex.sigma_of(torch.tensor([s]))[0, a].item() for s in (0, 1) for a in (0, 1)}
     assert after[(0, 1)] > 5 * before[(0, 1)]
-    assert after[(0, 0)] == before[(0, 0)] and after[(1, 1)] == before[(1, 1)]
+    assert after[(0, 0)] == before[(0, 0)] and after[(1, 1)] == before[(1, 1)] and after[(1, 0)] == before[(1, 0)]
     assert ex(s0, torch.zeros(1, 2)).beta.item() < ex(s1, torch.zeros(1, 2)).beta.item()  # beta(s0) fell alone
 
 
@@ -84,7 +84,12 @@ def test_table_learns_one_memory_per_context_in_order_of_first_visit():
     features = torch.randn(6, 5, generator=torch.Generator().manual_seed(0))
     ex = MetaStateExplorer(2, 2, 1, states=5, state_id="table")
     order = [[3, 3], [1, 0], [3, 2], [4, 0], [0, 1], [2, 4]]  # context per step, per run
-    ids = [ex.state_of(features[c], learn=True).tolist() for c in order]
+    ids = [ex.state_of(features[c], learn=True).tolist() for c in order[:2]]
+    used, keys = ex.used.clone(), ex.keys.clone()
+    assert ex.state_of(features[[4, 4]]).tolist() == torch.remainder(observation_hash(features[[4, 4]], 1e-3),
+                                                                      5).tolist()  # unseen: the fallback
+    assert torch.equal(ex.used, used) and torch.equal(ex.keys, keys)  # a lookup enters nothing, table not full
+    ids += [ex.state_of(features[c], learn=True).tolist() for c in order[2:]]
     assert [i[0] for i in ids] == [0, 1, 0, 2, 3, 4]       # run 0: contexts 3, 1, 4, 0, 2 in first-visit order
     assert [i[1] for i in ids] == [0, 1, 2, 1, 3, 4]       # run 1: its own table
     assert bool(ex.used.all())
@@ -98,6 +103,9 @@ def test_auto_reads_onehot_rows_and_learns_ids_for_features():
     assert ex.state_of(torch.eye(8)[[5, 6]]).tolist() == [5, 6]
     f = torch.tensor([[0.3, 0.7], [0.3, 0.7]])
     assert ex.state_of(f, learn=True).tolist() == [0, 0]
+    # decided per step, not per row: one row that is not one-hot sends both to the table
+    mixed = torch.stack([torch.eye(8)[5], torch.full((8,), 0.3)])
+    assert ex.state_of(mixed, learn=True).tolist() == [1, 1]  # two new cells, each run's second memory
 
 
 def test_act_enters_new_cells_and_observe_updates_the_memory_act_used():
@@ -122,6 +130,10 @@ def test_state_dict_round_trip_keeps_memories_and_table():
     other.load_state_dict(ex.state_dict())
     obs = torch.tensor([[2.0], [0.0]])
     assert torch.equal(other(obs, torch.ones(2, 2)).sigma, ex(obs, torch.ones(2, 2)).sigma)
+    assert torch.equal(other(obs, torch.ones(2, 2)).beta, ex(obs, torch.ones(2, 2)).beta)
+    for name in ("r_short", "r_long", "m", "r_short_sa", "r_long_sa", "m_sa", "keys", "used", "visits"):
+        assert name in ex.state_dict() and torch.equal(getattr(other, name), getattr(ex, name)), name
+    assert bool((ex.m != 0).any()) and bool(ex.used.any())  # the memories compared are not all zeros
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -87,7 +87,9 @@ class MetaStateExplorer(ExplorationModule):
       table of the cells seen so far, per run; a new cell takes the next free memory, in order of
       first visit, so distinct cells never share a memory until all ``states`` are taken (later
       cells then fall back to hash mod ``states``). The table (``keys``, ``used``) is in buffers.
-    - ``"auto"``: ``onehot`` for rows that are one-hot, otherwise ``table``.
+    - ``"auto"``: ``onehot`` when every run's observation at the step is one-hot, otherwise ``table`` for all
+      of them (the decision is per step, not per row, so that one step never mixes the two kinds of id; a task
+      whose observations are one-hot only at some steps should name its ``state_id``).
 
     Args:
         runs: R.

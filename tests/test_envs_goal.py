@@ -656,9 +656,10 @@ def test_the_gym_adapter_runs_two_copies():
 # --------------------------------------------------------------------------------------------
 # agreement with the restatement (and the reference itself)
 # --------------------------------------------------------------------------------------------
-def assert_same_episode(make_other, policy, seed: int):
-    """GoalEnv and another implementation drawing from the same Generator give equal trajectories."""
-    env = GoalEnv()
+def assert_same_episode(make_other, policy, seed: int, max_steps: int = 100):
+    """GoalEnv and another implementation drawing from the same Generator give equal trajectories; returns the
+    episode's length and GoalEnv's outcome."""
+    env = GoalEnv(max_steps=max_steps)
     obs, _ = env.reset(seed=seed)
     other = make_other(seeding.np_random(seed)[0])
     o2 = other.reset()
@@ -673,14 +674,27 @@ def assert_same_episode(make_other, policy, seed: int):
         assert not truncated
         t += 1
         if terminated:
-            return t
+            return t, info["outcome"]
+
+
+#: the ends each policy reaches over the seeds compared (so the comparison covers those rules)
+REACHED = {"random": {"out", "caught"}, "shoot_left": {"caught"}, "shoot_right": {"caught"},
+           "kick_then_shoot": {"goal", "caught", "out"}}
 
 
 @pytest.mark.parametrize("name", list(POLICIES))
 def test_equal_trajectories_with_the_restatement(name):
     seeds = range(40) if name != "kick_then_shoot" else range(12)
-    lengths = [assert_same_episode(RestatedGoal, POLICIES[name], seed) for seed in seeds]
-    assert min(lengths) >= 1
+    ends = [assert_same_episode(RestatedGoal, POLICIES[name], seed) for seed in seeds]
+    assert REACHED[name] <= {outcome for _, outcome in ends}
+    if name == "kick_then_shoot":
+        assert max(length for length, _ in ends) >= 4  # three kicks, then the shot
+
+
+def test_equal_trajectories_with_the_restatement_up_to_a_short_time_limit():
+    ends = [assert_same_episode(lambda rng: RestatedGoal(rng, max_time=3), kick_then_shoot, seed, max_steps=3)
+            for seed in range(12)]
+    assert (3, "time_limit") in ends  # the third step ends the episode before its kick runs
 
 
 @pytest.mark.slow

@@ -79,7 +79,7 @@ def test_supported_action_spaces_become_padded_param_spaces():
 def test_unsupported_action_spaces_raise_naming_the_space(space):
     with pytest.raises(ValueError) as err:
         ActionLayout(space)
-    assert "env=gym" in str(err.value) and (str(space) in str(err.value) or "Box" in str(err.value))
+    assert "env=gym" in str(err.value) and str(space) in str(err.value)
 
 
 def test_unsupported_observation_space_raises_naming_it():
@@ -182,6 +182,10 @@ def test_episode_returns_add_up_the_rewards():
         r = env.step(act([0, 1, 0], [[0.0, 0.0]] * 3))
         total += r.reward
     assert torch.allclose(r.info["episode_return"], total)
+    # the second episode counts from zero: its return and length are its own, not the sum of both
+    second = [env.step(act([0, 1, 0], [[0.0, 0.0]] * 3)) for _ in range(3)]
+    assert torch.allclose(second[-1].info["episode_return"], sum(r.reward for r in second))
+    assert second[-1].info["episode_length"].tolist() == [3, 3, 3]
 
 
 def test_seeds_reproduce_and_differ():
@@ -193,7 +197,8 @@ def test_seeds_reproduce_and_differ():
     assert torch.equal(rewards(3), rewards(3)) and not torch.equal(rewards(3), rewards(4))
     assert torch.equal(rewards(None, 1), rewards(None, 1)) and not torch.equal(rewards(None, 1), rewards(None, 2))
     both = rewards(3)
-    assert not torch.equal(both[:, 0], both[:, 1])  # copy i is seeded with seed + i
+    assert not torch.equal(both[:, 0], both[:, 1])
+    assert torch.equal(both[:, 1], rewards(4)[:, 0])  # copy i is seeded with seed + i
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -380,10 +380,13 @@ def test_malformed_actions_raise(action):
 
 
 def test_an_unused_parameter_may_be_nan_as_the_reference_ignores_it():
-    env = MovingEnv()
+    env, ref = MovingEnv(), MovingEnv()
     env.reset(seed=0)
-    env.step((0, [0.5, np.nan]))
-    env.step((2, [np.nan, np.nan]))
+    ref.reset(seed=0)
+    for nan_action, plain in (((0, [0.5, np.nan]), (0, [0.5, 0.0])), ((2, [np.nan, np.nan]), (2, [0.0, 0.0]))):
+        got, want = env.step(nan_action), ref.step(plain)
+        assert got[0].tolist() == want[0].tolist() and got[1:4] == want[1:4]  # as if the unused slot were 0
+        assert np.isfinite(got[0]).all()
 
 
 def test_step_before_reset_raises():

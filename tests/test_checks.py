@@ -25,6 +25,7 @@ from torchparam.checks import (
 from torchparam.errors import ConfigError
 from torchparam.explore import (
     EpsilonExplorer,
+    EpsilonOUExplorer,
     ExplorationModule,
     FixedExplorer,
     KalmanExplorer,
@@ -154,6 +155,7 @@ MODULES = {
     MetaStateExplorer: (lambda: MetaStateExplorer(R, K, 1, states=4), set()),
     KalmanExplorer: (lambda: KalmanExplorer(R, K, 1, states=2), set()),
     EpsilonExplorer: (lambda: EpsilonExplorer(R, K, 1), {"epsilon"}),
+    EpsilonOUExplorer: (lambda: EpsilonOUExplorer(R, K, 1), set()),
     ParamActorCritic: (lambda: ParamActorCritic(R, 2, _space(), normalize="running"), set()),
 }
 
@@ -178,6 +180,16 @@ def test_every_explorer_class_declares_hparams_and_checks_them():
     assert explorers == {getattr(explore, n) for n in explore.__all__
                          if isinstance(getattr(explore, n), type) and issubclass(getattr(explore, n), ExplorationModule)
                          and getattr(explore, n) is not ExplorationModule}
+    # and every explorer class the package defines, exported or not
+    import importlib
+    import pkgutil
+    for info in pkgutil.iter_modules(explore.__path__):
+        importlib.import_module(f"torchparam.explore.{info.name}")
+
+    def subclasses(cls):
+        return {c for sub in cls.__subclasses__() for c in {sub} | subclasses(sub)}
+    defined = {c for c in subclasses(ExplorationModule) if c.__module__.startswith("torchparam.explore")}
+    assert explorers == defined
     assert ExplorationModule.HPARAMS == {}
     ExplorationModule().check_hparams()  # the default: nothing declared, nothing to check
 

@@ -116,21 +116,26 @@ def test_a_refused_resume_leaves_the_run_as_it_was(tmp_path):
         assert res.returncode == 2, res.stderr
         assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
         errors.append(res.stderr)
-    assert "explorer" in errors[0]
+    assert "['explorer', 'runs'] cannot change on a resume" in errors[0]
+    assert "already finished at step 40" in errors[1]
+    assert "cannot change on a resume" in errors[2] and "sweep.explorer.sigma" in errors[2]
     assert snapshot(run) == before and not (run / "error.txt").exists()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["config"]["runs"] == 3
 
 
-def test_resume_of_a_missing_folder_or_a_file_names_it_and_creates_nothing(tmp_path):
-    missing = tmp_path / "missing"
-    res = cli(f"resume={missing}", "steps=40", f"hydra.sweep.dir={tmp_path}")
+def test_resume_of_a_missing_folder_or_a_file_names_it_and_creates_neither(tmp_path):
+    """Only the fresh run directory of the refused call is made (its log says why), never the named path."""
+    missing, fresh = tmp_path / "missing", tmp_path / "fresh"
+    res = cli(f"resume={missing}", "steps=40", f"hydra.run.dir={fresh}")
     assert res.returncode == 2 and f"resume={missing}: no such run directory" in res.stderr
-    assert not missing.exists()
+    assert not missing.exists() and {p.name for p in tmp_path.iterdir()} == {"fresh"}
+    assert not list(fresh.glob("*.pt")) and not (fresh / "metrics.npz").exists()  # nothing of a run
     a_file = tmp_path / "file.txt"
     a_file.write_text("x")
-    res = cli(f"resume={a_file}", "steps=40")
+    res = cli(f"resume={a_file}", "steps=40", f"hydra.run.dir={fresh}")
     assert res.returncode == 2 and "expected a run directory" in res.stderr and a_file.read_text() == "x"
+    assert {p.name for p in tmp_path.iterdir()} == {"fresh", "file.txt"}
 
 
 def test_a_signal_inside_a_step_takes_effect_at_the_step_boundary(tmp_path, monkeypatch):

@@ -12,9 +12,11 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import torchparam.run  # noqa: F401  (registers schemas and resolvers)
+from torchparam import sweep
 from torchparam.app import Interrupted, build_experiment, run_experiment
 from torchparam.envs.engagement import EngagementTask
 from torchparam.errors import ConfigError
+from torchparam.explore import MetaExplorer
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,7 +57,8 @@ def cli(*args, **kwargs):
     (["explorer=meta", "+sweep.explorer.tau1=[0]"], "sweep.explorer.tau1 must be a finite number > 0, got 0"),
     (["+sweep.agent.gamma=[2]"], "sweep.agent.gamma must be a finite number in [0, 1], got 2"),
     (["+sweep.explorer.sigma=[abc]"], "sweep.explorer.sigma must be a finite number > 0, got 'abc'"),
-    (["explorer=meta", "+sweep.explorer.sigma_zero=[30]"], "sigma_zero"),
+    (["explorer=meta", "+sweep.explorer.sigma_zero=[30]"],
+     "explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], got 30.0 in run 0"),
 ])
 def test_swept_values_meet_the_same_checks_as_plain_values(overrides, message):
     with pytest.raises(ConfigError) as info:
@@ -77,6 +80,8 @@ def test_a_swept_value_is_checked_against_the_others_not_the_base_value_it_repla
     # and a bad value later in the grid gets the sweep's name, before anything is built
     with pytest.raises(ConfigError, match=r"sweep.explorer.sigma_zero must be a finite number > 0, got -1"):
         build_experiment(compose_config("explorer=meta", "+sweep.explorer.sigma_zero=[1,-1]"))
+    with pytest.raises(ConfigError, match=r"^sweep.explorer.sigma_zero must be a finite number > 0, got -1$"):
+        sweep.first_values("explorer", MetaExplorer, sweep.combinations({"explorer.sigma_zero": [1, -1]}))
 
 
 @pytest.mark.parametrize("explorer", ["fixed", "meta", "kalman", "epsilon", "meta_state"])

@@ -50,8 +50,10 @@ def test_non_finite_values_stop_the_run_naming_tensor_run_and_step_and_keep_arti
     assert res.returncode == 3, res.stderr
     assert "non-finite value in q of run" in res.stderr and "at step" in res.stderr
     step = int(res.stderr.split("at step ")[1].split(";")[0].split()[0])
+    run = int(res.stderr.split("of run ")[1].split()[0])
     d = np.load(tmp_path / "metrics.npz")
-    assert d["q"].shape[1] == step + 1 and not np.isfinite(d["q"][:, step]).all()
+    assert d["q"].shape[1] == step + 1 and not np.isfinite(d["q"][run, step]).all()
+    assert np.isfinite(d["q"][:run, step]).all()  # the first run with a non-finite value at that step is named
     assert np.isfinite(d["q"][:, :step]).all()
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["status"] == "failed" and s["steps_done"] == step + 1

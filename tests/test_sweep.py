@@ -45,17 +45,21 @@ def test_cli_sweep_runs_every_combination_and_summarises_each(tmp_path):
     assert np.all(d["sigma"][:3] == 2.0) and np.all(d["sigma"][3:] == 40.0)
     s = json.loads((tmp_path / "summary.json").read_text())
     rows = {row["values"]["explorer.sigma"]: row for row in s["sweep"]}
-    assert rows[2.0]["runs"] == 3
+    assert len(s["sweep"]) == 2 and rows[2.0]["runs"] == rows[40.0]["runs"] == 3
     assert rows[2.0]["mean_engagement"] == pytest.approx(d["engagement"][:3].mean(), rel=1e-5)
+    assert rows[40.0]["mean_engagement"] == pytest.approx(d["engagement"][3:].mean(), rel=1e-5)
     # theta starts at the optimal parameter 0: a narrow width keeps engagement high, a wide one cannot
     assert rows[2.0]["mean_engagement"] > rows[40.0]["mean_engagement"] + 1.0
 
 
 def test_runs_of_a_sweep_draw_independent_noise():
+    """Two combinations of the same value: their blocks of runs must not repeat each other's draws."""
     ex = FixedExplorer(4, 1, 1, sigma=1.0)
+    sweep.apply({"explorer": ex}, sweep.combinations({"explorer.sigma": [5.0, 5.0]}), 2)
     theta = torch.zeros(4, 1, 1)
     from torchparam.spaces import ParamActionSpace
 
     d = ex.act(torch.ones(4, 1), torch.zeros(4, 1), theta, ParamActionSpace.uniform(1, 1, -100, 100),
                torch.Generator().manual_seed(0))
-    assert len(set(d.action.param[:, 0].tolist())) == 4
+    p = d.action.param[:, 0]
+    assert ex.sigma.tolist() == [5.0] * 4 and len(set(p.tolist())) == 4 and not torch.equal(p[:2], p[2:])

@@ -424,5 +424,7 @@ def test_platform_statistics_agree_with_the_reference_implementation(episodes):
         our_returns, our_lengths = adapter_episodes(policy, episodes, seed=7, max_steps=max_steps)
         assert_agree(our_returns, ref_returns, f"{policy.__name__} return")
         assert_agree(our_lengths, ref_lengths, f"{policy.__name__} length")
-    landed = (ref_lengths == 8).mean()
-    assert 0.0 < landed < 0.5, landed  # the short leap's outcome is uncertain: a real test of the noise
+    # the short leap's outcome is uncertain on both sides, so the comparison above tests the noise itself
+    for side, lengths in (("reference", ref_lengths), ("ours", our_lengths)):
+        landed = (lengths == 8).mean()
+        assert 0.0 < landed < 0.5, f"{side}: {landed}"

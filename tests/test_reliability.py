@@ -58,7 +58,7 @@ def cli(*args, **kwargs):
     (["+sweep.agent.gamma=[2]"], "sweep.agent.gamma must be a finite number in [0, 1], got 2"),
     (["+sweep.explorer.sigma=[abc]"], "sweep.explorer.sigma must be a finite number > 0, got 'abc'"),
     (["explorer=meta", "+sweep.explorer.sigma_zero=[30]"],
-     "explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], got 30.0 in run 0"),
+     "sweep: explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], got 30.0 in run 0"),
 ])
 def test_swept_values_meet_the_same_checks_as_plain_values(overrides, message):
     with pytest.raises(ConfigError) as info:
@@ -77,6 +77,15 @@ def test_a_swept_value_is_checked_against_the_others_not_the_base_value_it_repla
                                           r"got 0.75 in run 2"):
         build_experiment(compose_config("explorer=meta", "explorer.sigma_max=0.5",
                                         "+sweep.explorer.sigma_zero=[0.05,0.75]"))
+    # a grid whose first value breaks the relation is refused by the constructor, which names the grid too
+    with pytest.raises(ConfigError, match=r"^sweep: explorer.sigma_zero must lie in \(0, explorer.sigma_max = 0.5\], "
+                                          r"got 0.75 in run 0 \(built with the grid's first values: "
+                                          r"sweep.explorer.sigma_zero = 0.75\)$"):
+        build_experiment(compose_config("explorer=meta", "explorer.sigma_max=0.5",
+                                        "+sweep.explorer.sigma_zero=[0.75,0.05]"))
+    # a base value the grid does not touch is the module's own error, with no word of the sweep
+    with pytest.raises(ConfigError, match=r"^explorer.sigma_zero must lie in \(0, explorer.sigma_max = 0.5\]"):
+        build_experiment(compose_config("explorer=meta", "explorer.sigma_max=0.5", "+sweep.agent.gamma=[0.9]"))
     # and a bad value later in the grid gets the sweep's name, before anything is built
     with pytest.raises(ConfigError, match=r"sweep.explorer.sigma_zero must be a finite number > 0, got -1"):
         build_experiment(compose_config("explorer=meta", "+sweep.explorer.sigma_zero=[1,-1]"))

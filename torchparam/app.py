@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import signal
@@ -9,7 +10,7 @@ import subprocess
 import sys
 import threading
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from torchparam import sweep
 from torchparam.allocator import keep_freed_memory
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
 from torchparam.config import build, check_run_config, to_container
-from torchparam.errors import CheckpointError, OutputError
+from torchparam.errors import CheckpointError, ConfigError, OutputError
 from torchparam.evaluate import GreedyEvaluation, is_saved_key, policy_state_of
 from torchparam.experiment import CompiledStepper, EagerStepper, Experiment, Sink, stat_name
 from torchparam.guard import FiniteGuard
@@ -76,9 +77,11 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
     runs = int(cfg.runs) * len(combos)
     env = build(cfg.env, runs=runs, device=device)
     first = with_first_values(cfg, combos)
-    agent = build(first.agent, runs=runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
-    explorer = build(first.explorer, runs=runs, num_actions=env.space.num_actions,
-                     num_params=env.space.num_params).to(device)
+    with swept_values_named("agent", combos[0]):
+        agent = build(first.agent, runs=runs, obs_dim=env.obs_dim, space=env.space, generator=generator).to(device)
+    with swept_values_named("explorer", combos[0]):
+        explorer = build(first.explorer, runs=runs, num_actions=env.space.num_actions,
+                         num_params=env.space.num_params).to(device)
     if device.type != "cpu":
         generator = torch.Generator(device=device).manual_seed(int(cfg.seed))
     recorder = Recorder(runs, int(cfg.steps), keep=cfg.metrics.keep, quantiles=list(cfg.metrics.quantiles),
@@ -122,6 +125,24 @@ def with_first_values(cfg: DictConfig, combos: list[dict[str, Any]]) -> DictConf
             for name, value in sweep.first_values(group, get_class(out[group]._target_), combos).items():
                 out[group][name] = value
     return out
+
+
+@contextlib.contextmanager
+def swept_values_named(group: str, first_combo: dict[str, Any]) -> Iterator[None]:
+    """A module built with the grid's first values and refused by its own checks names the sweep.
+
+    Every value alone was checked by :func:`torchparam.sweep.first_values`; the constructor checks the
+    relations between them (meta's ``sigma_zero`` within ``sigma_max``), and its error speaks of the
+    module's key: this says the value came from the grid, and which values the module was built with.
+    """
+    swept = {key: value for key, value in first_combo.items() if key.partition(".")[0] == group}
+    try:
+        yield
+    except ConfigError as error:
+        if not swept:
+            raise
+        given = ", ".join(f"sweep.{key} = {value!r}" for key, value in swept.items())
+        raise ConfigError(f"sweep: {error} (built with the grid's first values: {given})") from None
 
 
 def code_version(where: Path | None = None) -> dict[str, Any]:

@@ -83,6 +83,32 @@ def test_the_paper_explorers_drive_it_too():
     assert exp.recorder.arrays(exp.t)["sigma"][:, -1].tolist() == pytest.approx([0.2, 0.2])
 
 
+@pytest.mark.parametrize("override, message", [
+    ("agent.replay_capacity=0", "agent.replay_capacity must be a positive integer, got 0"),
+    ("agent.n_step=0", "agent.n_step must be a positive integer, got 0"),
+    ("agent.optimizer=rmsprop", "agent.optimizer must be one of ['adam', 'sgd'], got 'rmsprop'"),
+    ("agent.actor_hidden=[64,0]", "agent.actor_hidden[1] must be a positive integer, got 0"),
+    ("agent.hidden=[0]", "agent.hidden[0] must be a positive integer, got 0"),
+    ("agent.priority_beta=2", "agent.priority_beta must be a finite number in [0, 1], got 2"),
+    ("agent.search_uniform=99", "agent.search_uniform: expected 0, or at most actor_search (0) with search_sigma set"),
+])
+def test_a_refused_learner_setting_is_named_as_its_config_key(override, message):
+    # the learner speaks of its keywords; through agent=pdqn they are agent.KEY on the command line
+    with pytest.raises(ConfigError) as info:
+        platform_experiment("agent.prioritized=true", "agent.actor_search=0", override)
+    assert str(info.value).startswith(message), str(info.value)
+
+
+def test_a_learner_refusal_that_names_no_keyword_keeps_its_words():
+    from torchparam.deep_agent import as_agent_key
+
+    assert as_agent_key("runs must be a positive integer, got 0") == "runs must be a positive integer, got 0"
+    assert as_agent_key("PDQNLearner needs a continuous ParamActionSpace") == (
+        "PDQNLearner needs a continuous ParamActionSpace")
+    assert as_agent_key("gamma must be a finite number in [0, 1], got 2") == (
+        "agent.gamma must be a finite number in [0, 1], got 2")
+
+
 def test_exploration_settings_belong_to_the_explorer():
     from torchparam.spaces import ParamActionSpace
 

@@ -263,7 +263,7 @@ def run_experiment(cfg: DictConfig, out_dir: Path, overrides: Sequence[str] = ()
 def make_evaluation(cfg: DictConfig, exp: Experiment, metrics: Path | None) -> GreedyEvaluation | None:
     """The greedy evaluation of ``cfg.evaluate`` (None when it asks for none), continuing a resumed curve."""
     ev = cfg.evaluate
-    if not (ev.every or ev.final_episodes):
+    if not (ev.every or ev.final_episodes or ev.keep_best):  # keep_best without a curve is refused below
         return None
     runs, device = exp.env.runs, torch.device(cfg.device)
     evaluation = GreedyEvaluation(lambda: build(cfg.env, runs=runs, device=device), int(cfg.seed), every=ev.every,

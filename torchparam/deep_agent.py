@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import inspect
+import re
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -16,6 +18,18 @@ from torchparam.explore.base import Decision, ExplorationModule
 from torchparam.functional import run_index, td_error
 from torchparam.learners import Experience, PDQNLearner, priors
 from torchparam.spaces import ParamAction, ParamActionSpace
+
+
+def as_agent_key(message: str) -> str:
+    """A learner's refusal that names one of its keywords, named as the config key ``agent.KEYWORD``.
+
+    The learner is a library class and speaks of its own keywords (``n_step``); through ``agent=pdqn``
+    the same value is ``agent.n_step`` on the command line.
+    """
+    match = re.match(r"[A-Za-z_]\w*", message)
+    if match and match.group() in inspect.signature(PDQNLearner).parameters and match.group() != "runs":
+        return f"agent.{message}"
+    return message
 
 
 class PDQNAgent(nn.Module):
@@ -67,7 +81,11 @@ class PDQNAgent(nn.Module):
                                   f"got {obs_low!r} and {obs_high!r}")
             bounds = {"obs_low": torch.tensor(obs_low), "obs_high": torch.tensor(obs_high)}
         sizes = getattr(space, "sizes", None)
-        self.learner = PDQNLearner(runs, obs_dim, space, param_sizes=sizes, generator=generator, **bounds, **learner)
+        try:
+            self.learner = PDQNLearner(runs, obs_dim, space, param_sizes=sizes, generator=generator, **bounds,
+                                       **learner)
+        except ConfigError as error:
+            raise ConfigError(as_agent_key(str(error))) from None
         self.space, self.runs = space, runs
         self.reward_scale = number("agent.reward_scale", reward_scale, gt=0)
         if prior is not None:

@@ -68,7 +68,10 @@ class BatchedLinear(nn.Module):
         return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
 
 
-def _check_sizes(key: str, sizes: Sequence[int], ge: int = 1) -> list[int]:
+def layer_sizes(key: str, sizes: Sequence[int], ge: int = 1) -> list[int]:
+    """``sizes`` as a list of integers >= ``ge``; a bad entry is named ``key[i]``."""
+    if isinstance(sizes, (str, bytes)) or not isinstance(sizes, Sequence):
+        raise ConfigError(f"{key} must be a list of integers, got {sizes!r}")
     sizes = list(sizes)
     for i, h in enumerate(sizes):
         integer(f"{key}[{i}]", h, ge=ge)
@@ -108,10 +111,10 @@ class MultiPassQ(nn.Module):
         super().__init__()
         integer("runs", runs, ge=1)
         integer("obs_dim", obs_dim, ge=1)
-        sizes = _check_sizes("param_sizes", param_sizes, ge=0)  # an action without parameters: its pass sees s only
+        sizes = layer_sizes("param_sizes", param_sizes, ge=0)  # an action without parameters: its pass sees s only
         if not sum(sizes):
             raise ConfigError(f"param_sizes must name at least one action with parameters, got {sizes}")
-        hidden = _check_sizes("hidden", hidden)
+        hidden = layer_sizes("hidden", hidden)
         if not hidden:
             raise ConfigError("hidden must have at least one layer for MultiPassQ, got []")
         self.activation = choice("activation", activation, tuple(ACTIVATIONS))
@@ -259,7 +262,7 @@ class ParamActor(nn.Module):
         integer("runs", runs, ge=1)
         integer("obs_dim", obs_dim, ge=1)
         integer("width", width, ge=1)
-        hidden = _check_sizes("hidden", hidden)
+        hidden = layer_sizes("hidden", hidden)
         number("out_std", out_std, ge=0)
         self.activation = choice("activation", activation, tuple(ACTIVATIONS))
         self._act_ = ACTIVATIONS[activation]

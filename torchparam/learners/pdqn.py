@@ -13,7 +13,7 @@ from torch import Tensor, nn
 from torchparam.checks import choice, integer, interval, number
 from torchparam.errors import ConfigError
 from torchparam.learners.exploration import EpsilonOU
-from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, polyak_update
+from torchparam.learners.networks import MultiPassQ, ParamActor, clip_per_run_, layer_sizes, polyak_update
 from torchparam.learners.replay import Batch, Experience, PrioritizedRunReplay, RunReplay
 from torchparam.learners.targets import bootstrapped_target, cacla_direction, invert_gradients, mixed_target
 from torchparam.spaces import ParamAction, ParamActionSpace
@@ -62,8 +62,8 @@ class PDQNLearner(nn.Module):
     Defaults are MP-DQN's Platform settings (``run_platform_pdqn.py``): gamma 0.9, batch 128, replay
     10,000, learning from 500 transitions, one update per step, Adam at 1e-3 (Q) and 1e-4 (actor),
     tau 0.1 (Q) and 0.001 (actor), gradient clipping at 10, inverting gradients, hidden layers (128,)
-    of ReLU, the actor's output layer initialised N(0, 1e-4^2), observations scaled to [-1, 1],
-    epsilon 1 -> 0.01 over 1,000 episodes, OU sigma 1e-4.
+    of ReLU, the actor's output layer initialised N(0, 1e-4^2), observations as they come (``obs_low`` and
+    ``obs_high`` scale them to [-1, 1]), epsilon 1 -> 0.01 over 1,000 episodes, OU sigma 1e-4.
 
     Args:
         runs: R.
@@ -195,6 +195,8 @@ class PDQNLearner(nn.Module):
             raise ConfigError(f"param_sizes must give {k} sizes (one per action) with a positive sum, got {sizes}")
         self.space, self.param_sizes, self.num_actions = space, sizes, k
         self.gamma = number("gamma", gamma, ge=0, le=1)
+        hidden, actor_hidden = layer_sizes("hidden", hidden), layer_sizes("actor_hidden", actor_hidden)
+        integer("replay_capacity", replay_capacity, ge=1)
         self.batch_size = integer("batch_size", batch_size, ge=1)
         self.learning_starts = max(integer("learning_starts", learning_starts, ge=0), self.batch_size)
         self.updates_per_step = integer("updates_per_step", updates_per_step, ge=0)

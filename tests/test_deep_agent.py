@@ -99,6 +99,13 @@ def test_a_refused_learner_setting_is_named_as_its_config_key(override, message)
     assert str(info.value).startswith(message), str(info.value)
 
 
+def test_the_priority_exponents_are_checked_without_prioritized_replay_too():
+    with pytest.raises(ConfigError, match=r"^agent.priority_beta must be a finite number in \[0, 1\], got 2"):
+        platform_experiment("agent.prioritized=false", "agent.priority_beta=2")
+    with pytest.raises(ConfigError, match=r"^agent.priority_alpha must be a finite number >= 0, got -1"):
+        platform_experiment("agent.prioritized=false", "agent.priority_alpha=-1")
+
+
 def test_a_learner_refusal_that_names_no_keyword_keeps_its_words():
     from torchparam.deep_agent import as_agent_key
 

@@ -197,6 +197,9 @@ class PDQNLearner(nn.Module):
         self.gamma = number("gamma", gamma, ge=0, le=1)
         hidden, actor_hidden = layer_sizes("hidden", hidden), layer_sizes("actor_hidden", actor_hidden)
         integer("replay_capacity", replay_capacity, ge=1)
+        # checked even when unused (prioritized=false), so that a bad value is not silently kept in the config
+        number("priority_alpha", priority_alpha, ge=0)
+        number("priority_beta", priority_beta, ge=0, le=1)
         self.batch_size = integer("batch_size", batch_size, ge=1)
         self.learning_starts = max(integer("learning_starts", learning_starts, ge=0), self.batch_size)
         self.updates_per_step = integer("updates_per_step", updates_per_step, ge=0)

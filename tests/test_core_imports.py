@@ -55,18 +55,16 @@ def test_gymnasium_make_works_after_import_torchparam_in_either_order():
                         ("torchparam", "gymnasium.envs.registration"), ("torchparam.envs.platform", "gymnasium"),
                         ("torchparam.envs.goal", "gymnasium")):
         res = run_python(f"""
-            import importlib, importlib.util
-            if importlib.util.find_spec("{first}") is not None:  # goal.py may not be written yet
-                importlib.import_module("{first}")
+            import importlib
+            importlib.import_module("{first}")
             import {then}
             import gymnasium
             env = gymnasium.make("torchparam/Platform-v0")
             obs, info = env.reset(seed=0)
             assert obs.shape == (9,), obs.shape
-            if importlib.util.find_spec("torchparam.envs.goal") is not None:
-                goal = gymnasium.make("torchparam/Goal-v0")
-                goal.reset(seed=0)
-                print("GOAL")
+            goal = gymnasium.make("torchparam/Goal-v0")
+            obs, info = goal.reset(seed=0)
+            assert obs.shape == (14,), obs.shape
             print("OK")
             """)
         assert res.returncode == 0 and "OK" in res.stdout, (first, then, res.stderr)
@@ -83,6 +81,8 @@ def test_the_gymnasium_adapter_loads_on_first_use():
             envs.NoSuchThing
         except AttributeError as err:
             assert "NoSuchThing" in str(err)
+        else:
+            raise AssertionError("envs.NoSuchThing gave no AttributeError")
         print("OK")
         """)
     assert res.returncode == 0 and "OK" in res.stdout, res.stderr

@@ -24,17 +24,20 @@ from torchparam.app import build_experiment, make_evaluation
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMAND = "python -m torchparam.run"
-DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "conf").rglob("*.yaml")),
-             *sorted((ROOT / "examples").rglob("*.py")), *sorted((ROOT / "examples").rglob("*.yaml"))]
+DOCUMENTS = [path for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")),
+                               *sorted((ROOT / "conf").rglob("*.yaml")), *sorted((ROOT / "examples").rglob("*.py")),
+                               *sorted((ROOT / "examples").rglob("*.yaml"))]
+             if COMMAND in path.read_text()]
 #: placeholders the docs write for a value the reader picks
 PLACEHOLDERS = {"S": "0", "N": "1"}
 #: flags of the CLI that are not overrides
 FLAGS = {"-m", "--multirun", "--cfg", "job"}
 
 
-def commands_in(text: str) -> list[str]:
+def commands_in(text: str, comments: bool = False) -> list[str]:
     """The commands of a document: lines of its code blocks (continuations joined, ``VAR="..."`` expanded),
-    its inline code spans, and its comment and docstring lines that begin with the command."""
+    its inline code spans, its lines that begin with the command (a docstring's), and with ``comments`` (a
+    YAML or Python file) the rest of any ``#`` comment line from the command on."""
     found: list[str] = []
     blocks: list[list[str]] = []
     inside = False
@@ -58,8 +61,10 @@ def commands_in(text: str) -> list[str]:
                 found.append(" ".join(line[line.index(COMMAND):].split()))
     found += [" ".join(span.split()) for span in re.findall(r"`(python -m torchparam\.run[^`]*)`", text)]
     outside = re.sub(r"```.*?```", "", text, flags=re.S)
-    for line in re.findall(r"^[\s#]*(python -m torchparam\.run.*?)\s*\\*$", outside, flags=re.M):
-        found.append(re.split(r"\s#", line)[0].strip())
+    outside = re.sub(r"[ \t]*\\+\n\s*", " ", outside)  # a docstring's command continued on the next line
+    lead = r"^(?:\s*#.*?|\s*)" if comments else r"^[\s#]*"
+    for line in re.findall(lead + r"(python -m torchparam\.run.*)$", outside, flags=re.M):
+        found.append(" ".join(re.split(r"\s#|`", line)[0].split()))
     return found
 
 
@@ -120,16 +125,26 @@ SLOW = {"BENCHMARKS.md"}
 @pytest.mark.parametrize("document", [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW else p
                                       for p in DOCUMENTS], ids=[str(p.relative_to(ROOT)) for p in DOCUMENTS])
 def test_every_documented_command_composes_and_builds(document, hydra_at_conf):
-    failures, checked = [], set()
-    for command in commands_in(document.read_text()):
+    failures, checked, elsewhere, left_out = [], set(), [], []
+    for command in commands_in(document.read_text(), comments=document.suffix in (".yaml", ".py")):
         overrides = overrides_of(command)
-        if overrides is None or tuple(overrides) in checked or not runnable_here(overrides):
+        if overrides is None:
+            left_out.append(command)
+            continue
+        if tuple(overrides) in checked:
+            continue
+        if not runnable_here(overrides):
+            elsewhere.append(command)
             continue
         checked.add(tuple(overrides))
         problem = problem_with(overrides)
         if problem is not None:
             failures.append(f"{command}\n    -> {problem}")
     assert not failures, f"{document.relative_to(ROOT)}:\n" + "\n".join(failures)
+    if not checked and (elsewhere or left_out):
+        pytest.skip(f"needs a GPU or the Ray launcher: {elsewhere}" if elsewhere
+                    else f"only a run's own folder or the syntax: {left_out}")
+    assert checked, "the document names the command, but none of its mentions was read as one"
 
 
 def test_the_main_documents_show_commands():

@@ -32,10 +32,15 @@ def test_optimal_action_far_from_optimal_parameter_lowers_engagement_through_neg
     assert r == pytest.approx(0.3 * e + 0.7 * (e - 5.0))
 
 
-def test_h_exactly_zero_takes_the_rising_branch():
-    x = -20.0 + 10.0 * math.sqrt(2.0 * math.log(2.0))  # exp(...) = 0.5, H = 0
-    e, _ = step_once(1, x, e=3.0)
-    assert e == pytest.approx(3.0, abs=1e-5)
+def test_h_zero_leaves_engagement_and_the_branch_turns_there():
+    """At H = 0 both branches give E; on either side of it each applies its own rate (at E = 3 the rising
+    gain 0.1 (10 - 3) = 0.7 is nearly five times the falling gain 0.05 (3 - 0) = 0.15)."""
+    def param_for(h):  # H = 2 (exp(-d^2 / (2 sigma*^2)) - 0.5) with sigma* = 10, solved for d = x - mu*
+        return -20.0 + 10.0 * math.sqrt(-2.0 * math.log(h / 2.0 + 0.5))
+
+    assert step_once(1, param_for(0.0), e=3.0)[0] == pytest.approx(3.0, abs=1e-5)
+    assert step_once(1, param_for(0.01), e=3.0)[0] == pytest.approx(3.0 + 0.7 * 0.01, abs=1e-5)
+    assert step_once(1, param_for(-0.01), e=3.0)[0] == pytest.approx(3.0 + 0.15 * -0.01, abs=1e-5)
 
 
 def test_any_other_action_lowers_engagement_by_eta_down():

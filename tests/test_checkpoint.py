@@ -118,7 +118,9 @@ def test_a_checkpoint_holds_the_state_but_not_the_trajectories(tmp_path):
     exp = _Exp(1.0)
     checkpoint.save_checkpoint(tmp_path / "checkpoint.pt", exp, "a: 1", 1)
     state = checkpoint.load_checkpoint(tmp_path / "checkpoint.pt")
-    assert state["format"] == 2 and set(state) == set(checkpoint.KEYS) | {"path"}  # no trajectories, by any name
+    assert state["format"] == 2  # written out: a trajectory added to checkpoint.KEYS must fail here
+    assert set(state) == {"format", "t", "config", "tb_written", "agent", "explorer", "env", "obs", "generator",
+                          "recorder", "path"}
     assert state["recorder"] == {"keep": "all", "names": ["x"], "shared": []}
 
 

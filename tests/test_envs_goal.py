@@ -769,7 +769,7 @@ REFERENCE_1000 = {
 def _agrees(name, episodes):
     rate, mean, se = statistics(POLICIES[name], episodes)
     ref_rate, ref_mean, ref_se = REFERENCE_1000[name]
-    se_diff = math.hypot(se, ref_se * math.sqrt(1000 / episodes) if episodes < 1000 else ref_se)
+    se_diff = math.hypot(se, ref_se)  # se is ours over `episodes`, ref_se the reference's over its 1000
     assert abs(mean - ref_mean) <= 4 * se_diff + 1e-9, (name, mean, ref_mean, se_diff)
     p = max(ref_rate, 0.01)
     assert abs(rate - ref_rate) <= 4 * math.sqrt(p * (1 - p) * (1 / episodes + 1 / 1000)), (name, rate, ref_rate)

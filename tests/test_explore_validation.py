@@ -19,9 +19,9 @@ def build(cls, runs=2, num_actions=3, **kwargs):
     return cls(runs, num_actions, 1, **kwargs)
 
 
-def decide(explorer, num_actions=3, runs=2):
+def decide(explorer, num_actions=3, runs=2, scale=10.0):
     space = ParamActionSpace.uniform(num_actions, 1, -100, 100)
-    q = torch.arange(float(num_actions)).expand(runs, num_actions) * 10.0
+    q = torch.arange(float(num_actions)).expand(runs, num_actions) * scale
     obs = torch.eye(4)[:runs] if isinstance(explorer, MetaStateExplorer) else torch.ones(runs, 1)
     return explorer.act(obs, q, torch.zeros(runs, num_actions, 1), space, torch.Generator().manual_seed(0))
 
@@ -37,7 +37,9 @@ def test_a_clamp_that_is_not_null_or_positive_is_refused(cls, clamp):
 @pytest.mark.parametrize("cls", EXPLORERS, ids=lambda c: c.__name__)
 @pytest.mark.parametrize("clamp", [None, math.inf, 700])
 def test_no_clamp_or_an_infinite_one_gives_finite_probabilities(cls, clamp):
-    decision = decide(build(cls, clamp=clamp))
+    """Values 1e5 apart: beta Q is far past exp's float32 range (88) and past the clamp of 700, so only a
+    softmax that subtracts its maximum stays finite without a clamp."""
+    decision = decide(build(cls, clamp=clamp), scale=1e5)
     assert torch.isfinite(decision.probs).all() and torch.allclose(decision.probs.sum(1), torch.ones(2))
 
 

@@ -91,6 +91,9 @@ def test_the_paper_explorers_drive_it_too():
     ("agent.hidden=[0]", "agent.hidden[0] must be a positive integer, got 0"),
     ("agent.priority_beta=2", "agent.priority_beta must be a finite number in [0, 1], got 2"),
     ("agent.search_uniform=99", "agent.search_uniform: expected 0, or at most actor_search (0) with search_sigma set"),
+    # the replay could never hold the 128 transitions of the first update: it ran without learning
+    ("agent.replay_capacity=100", "agent.replay_capacity must be at least max(learning_starts, batch_size) = 128 "
+                                  "(transitions stored before the first update), got 100"),
 ])
 def test_a_refused_learner_setting_is_named_as_its_config_key(override, message):
     # the learner speaks of its keywords; through agent=pdqn they are agent.KEY on the command line

@@ -84,10 +84,13 @@ def overrides_of(command: str) -> list[str] | None:
     return overrides
 
 
-def problem_with(overrides: list[str]) -> str | None:
-    """What stops these overrides before the first step (None: nothing); Hydra must be initialised."""
+def problem_with(overrides: list[str], build: bool = True) -> str | None:
+    """What stops these overrides before the first step (None: nothing); Hydra must be initialised.
+    ``build=False``: only what stops ``--cfg job``, which prints the composed config and runs nothing."""
     try:
         cfg = compose(config_name="config", overrides=overrides, return_hydra_config=True)
+        if not build:
+            return None
         cli.check_experiment(cfg.hydra.runtime.choices.get("experiment"))
         with open_dict(cfg):
             del cfg["hydra"]
@@ -131,13 +134,14 @@ def test_every_documented_command_composes_and_builds(document, hydra_at_conf):
         if overrides is None:
             left_out.append(command)
             continue
-        if tuple(overrides) in checked:
+        build = "--cfg" not in command.split()
+        if (*overrides, build) in checked:
             continue
         if not runnable_here(overrides):
             elsewhere.append(command)
             continue
-        checked.add(tuple(overrides))
-        problem = problem_with(overrides)
+        checked.add((*overrides, build))
+        problem = problem_with(overrides, build=build)
         if problem is not None:
             failures.append(f"{command}\n    -> {problem}")
     assert not failures, f"{document.relative_to(ROOT)}:\n" + "\n".join(failures)

@@ -295,8 +295,9 @@ def test_the_cli_keeps_the_best_policy_of_a_deep_agent(tmp_path):
 
 
 def test_keep_best_with_the_papers_agent_fails_at_the_start_by_name(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "torchparam.run", "steps=20", "evaluate.every=10",
-                          "evaluate.keep_best=true", f"hydra.run.dir={tmp_path}"],
+    # on a task with episodes: the paper's task, which has none, is refused before for that (test_reliability.py)
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", "experiment=platform_fixed", "steps=20",
+                          "evaluate.every=10", "evaluate.keep_best=true", f"hydra.run.dir={tmp_path}"],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and "evaluate.keep_best keeps a deep agent's weights (agent=pdqn)" in res.stderr
     assert not (tmp_path / "metrics.npz").exists()

@@ -116,6 +116,68 @@ def test_huge_runs_and_seeds_are_refused_by_name(override, message):
     assert message in str(info.value)
 
 
+def test_a_sweep_of_an_agent_without_per_run_settings_says_so_and_offers_a_multirun():
+    """It listed the agent's per-run hyper-parameters as []."""
+    with pytest.raises(ConfigError, match=r"^sweep.agent.lr_actor: PDQNAgent has no per-run hyper-parameters \(its "
+                                          r"runs share its settings\); sweep it with a Hydra multirun instead: "
+                                          r"-m agent.lr_actor=A,B$"):
+        build_experiment(compose_config("agent=pdqn", "explorer=fixed", "+sweep.agent.lr_actor=[0.001,0.0001]"))
+
+
+def test_the_deep_agent_on_grid_parameters_names_the_setting_not_an_object():
+    with pytest.raises(ConfigError, match=r"^PDQNLearner \(agent=pdqn\) needs continuous parameters \(on the paper's "
+                                          r"task: env.params=continuous\), got a grid of 41 points$"):
+        build_experiment(compose_config("agent=pdqn", "explorer=fixed", "env.params=grid"))
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["agent=pdqn", "explorer=epsilon_ou"], "explorer.epsilon_episodes=1000: EngagementTask never ends an episode "
+     "(each run is one endless episode), so epsilon would stay at explorer.epsilon_initial; set "
+     "explorer.epsilon_steps=N for a schedule in steps, or explorer.epsilon_episodes=0"),
+    (["explorer=meta", "explorer.signal=episode"], "explorer.signal=episode: EngagementTask never ends an episode"),
+    (["explorer=meta", "explorer.choice=epsilon"], "explorer.epsilon_episodes=1000: EngagementTask never"),
+    (["env=multi_context", "explorer=meta_state", "explorer.choice=epsilon"],
+     "explorer.epsilon_episodes=1000: MultiContextEngagement never ends an episode"),
+    (["agent=pdqn", "explorer=fixed", "explorer.sigma=1", "agent.beta=0.5"],
+     "agent.beta=0.5: EngagementTask never ends an episode (each run is one endless episode), so no Monte-Carlo"),
+    # a schedule that moves in one swept run only
+    (["explorer=meta", "explorer.choice=epsilon", "explorer.epsilon_initial=0.01", "explorer.epsilon_final=0.01",
+      "+sweep.explorer.epsilon_initial=[0.01,1.0]"], "explorer.epsilon_episodes=1000: EngagementTask never"),
+])
+def test_what_counts_episodes_is_refused_on_a_task_that_never_ends_one(overrides, message):
+    """An epsilon schedule in episodes stayed at epsilon_initial = 1 (every action random) and an episode-reading
+    meta explorer never moved, both without a word."""
+    with pytest.raises(ConfigError) as info:
+        build_experiment(compose_config(*overrides))
+    assert message in str(info.value)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["agent=pdqn", "explorer=epsilon_ou", "explorer.epsilon_steps=100"],
+    ["agent=pdqn", "explorer=epsilon_ou", "explorer.epsilon_initial=0.1", "explorer.epsilon_final=0.1"],
+    ["explorer=meta_state", "explorer.choice=epsilon", "explorer.epsilon_episodes=0"],
+    ["env=gym", "agent=pdqn", "explorer=epsilon_ou", "agent.beta=0.5"],
+    ["env=gym", "explorer=meta", "explorer.signal=episode"],
+])
+def test_settings_that_count_episodes_still_build_where_they_can_work(overrides):
+    build_experiment(compose_config(*overrides)).recorder.close()
+
+
+def test_keep_best_without_a_curve_is_refused_on_a_task_with_episodes(tmp_path):
+    with pytest.raises(ConfigError, match=r"^evaluate.keep_best chooses among the curve's points: it needs "
+                                          r"evaluate.every > 0"):
+        run_experiment(compose_config("env=platform", "evaluate.keep_best=true"), tmp_path / "run")
+
+
+@pytest.mark.parametrize("override", ["evaluate.final_episodes=5", "evaluate.every=10", "evaluate.keep_best=true"])
+def test_a_greedy_evaluation_is_refused_on_a_task_that_never_ends_an_episode(tmp_path, override):
+    """It played evaluate.max_steps (a million) steps per run and point, then reported NaN."""
+    with pytest.raises(ConfigError, match=rf"^{override}: EngagementTask never ends an episode, so there is no "
+                                          r"greedy return to evaluate; set evaluate.every=0"):
+        run_experiment(compose_config(override), tmp_path / "run")
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
 def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
     return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.rglob("*")}
 

@@ -28,7 +28,8 @@ def run_cli(*overrides, env=None):
     ("explorer.sigmaa=3", "explorer.sigmaa"),
     ("agent.gamma=2", "agent.gamma must be a finite number in [0, 1], got 2.0"),
     ("env.schedule=[[0,a9,0]]", "outside the task's 6 actions"),
-    ("evaluate.keep_best=true", "evaluate.keep_best chooses among the curve's points: it needs evaluate.every > 0"),
+    ("evaluate.keep_best=true", "evaluate.keep_best=true: EngagementTask never ends an episode, so there is no "
+                                "greedy return to evaluate"),
 ])
 def test_bad_override_fails_naming_the_key_without_traceback(tmp_path, override, message):
     res = run_cli(override, f"hydra.run.dir={tmp_path}")

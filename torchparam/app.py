@@ -93,7 +93,27 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
     exp = Experiment(env, agent, explorer, int(cfg.steps), generator, recorder=recorder, stepper=stepper,
                      sinks=sinks)
     exp.per_run = sweep.apply({"agent": agent, "explorer": explorer}, combos, int(cfg.runs)) if grid else {}
+    check_episodes(cfg, exp)
     return exp
+
+
+def check_episodes(cfg: DictConfig, exp: Experiment) -> None:
+    """Refuse settings that count episodes (swept values included) on a task that never ends one: they would
+    stay where they start, and a greedy evaluation would play ``evaluate.max_steps`` steps for a NaN."""
+    if getattr(exp.env, "episodic", True):
+        return
+    task = type(exp.env).__name__
+    waiting = [*exp.explorer.episode_settings(), *getattr(exp.agent, "episode_settings", list)()]
+    if waiting:
+        setting, consequence = waiting[0]
+        raise ConfigError(f"{setting}: {task} never ends an episode (each run is one endless episode), so "
+                          f"{consequence}")
+    ev = cfg.evaluate
+    asked = next((f"evaluate.{key}={str(ev[key]).lower()}" for key in ("every", "final_episodes", "keep_best")
+                  if ev[key]), None)
+    if asked is not None:
+        raise ConfigError(f"{asked}: {task} never ends an episode, so there is no greedy return to evaluate; "
+                          f"set evaluate.every=0 and evaluate.final_episodes=0")
 
 
 def load_run(run_dir: Path | str, device: str = "cpu") -> tuple[DictConfig, Experiment]:

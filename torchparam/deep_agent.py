@@ -94,6 +94,13 @@ class PDQNAgent(nn.Module):
         self._scratch: tuple[Tensor, Tensor] | None = None
         self._generator: torch.Generator | None = None  # the loop's, handed to act: minibatches draw from it
 
+    def episode_settings(self) -> list[tuple[str, str]]:
+        """As :meth:`ExplorationModule.episode_settings`: MP-DQN's Monte-Carlo mix needs episodes that end."""
+        if self.learner.beta > 0:
+            return [(f"agent.beta={self.learner.beta}", "no Monte-Carlo return would ever be complete to mix in; "
+                     "set agent.beta=0")]
+        return []
+
     def check_hparams(self) -> None:
         """Nothing per run to check (the learner checks its settings when built)."""
 

@@ -77,6 +77,9 @@ def apply(modules: Mapping[str, nn.Module], combos: list[dict[str, Any]], runs_p
         if module is None:
             raise ConfigError(f"sweep.{key}: unknown group {group!r}; sweeps set {sorted(modules)} keys")
         declared = hparams_of(module)
+        if name not in declared and not declared:
+            raise ConfigError(f"sweep.{key}: {type(module).__name__} has no per-run hyper-parameters (its runs share "
+                              f"its settings); sweep it with a Hydra multirun instead: -m {key}=A,B")
         if name not in declared:
             raise ConfigError(f"sweep.{key}: not a per-run hyper-parameter; those of {group!r} are {sorted(declared)}")
         check = declared[name]

@@ -50,6 +50,9 @@ class TensorEnv:
     space: ParamActionSpace
     runs: int
     obs_dim: int
+    #: whether an episode ever ends (False: each run is one endless episode, as the paper's task): what counts
+    #: episodes (an epsilon schedule, a return-reading explorer, the greedy evaluation) has nothing to count then
+    episodic: bool = True
 
     def reset(self, generator: torch.Generator | None = None) -> Tensor:  # pragma: no cover - interface
         raise NotImplementedError

@@ -162,6 +162,8 @@ class EngagementTask(TensorEnv):
     torch.Size([3, 1])
     """
 
+    episodic = False  # never ends an episode
+
     def __init__(self, runs: int, *, reward: str = "paper", params: str = "continuous", grid_points: int = 41,
                  features: str = "bias", num_actions: int = 6, low: float = -100.0, high: float = 100.0,
                  e0: float = 5.0, e_min: float = 0.0, e_max: float = 10.0, eta_up: float = 0.1,

@@ -85,6 +85,8 @@ class MultiContextEngagement(TensorEnv):
     [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
     """
 
+    episodic = False  # never ends an episode
+
     def __init__(self, runs: int, *, contexts: int = 3, observation: str = "onehot", feature_dim: int = 8,
                  feature_seed: int = 0, feature_noise: float = 0.0, context_mode: str = "cycle",
                  context_period: int = 50, context_prob: float = 0.02, switch_period: int = 1000,

@@ -136,6 +136,12 @@ class ExplorationModule(nn.Module):
     def observe(self, transition: Transition) -> None:
         """Learn from the transition that just happened (default: nothing to learn)."""
 
+    def episode_settings(self) -> list[tuple[str, str]]:
+        """The settings whose effect waits on episodes ending, each as (``explorer.KEY=VALUE``, what would
+        happen and what to set instead): on a task that never ends one (``TensorEnv.episodic`` false) they
+        would stay where they start, so the app refuses them (default: none)."""
+        return []
+
     def stats(self) -> dict[str, Tensor]:
         """Per-run ``[R]`` (or ``[R, K]``) tensors describing the explorer's state, for logs.
 
@@ -195,6 +201,16 @@ def copy_derived(source: nn.Module, target: nn.Module) -> None:
     """
     for real, dry in zip(target.modules(), source.modules(), strict=True):
         real.__dict__.setdefault("_derived", {}).update(dry.__dict__.get("_derived", {}))
+
+
+def episodic_schedule(episodes: int, initial: Tensor, final: Tensor,
+                      steps_key: str | None = None) -> list[tuple[str, str]]:
+    """An epsilon schedule over ``episodes`` that moves (some run's ends differ), as an episode setting."""
+    if episodes == 0 or bool((initial == final).all()):
+        return []
+    instead = f"{steps_key}=N for a schedule in steps, or " if steps_key else ""
+    return [(f"explorer.epsilon_episodes={episodes}", f"epsilon would stay at explorer.epsilon_initial; set "
+             f"{instead}explorer.epsilon_episodes=0 for explorer.epsilon_final throughout")]
 
 
 #: The check of the logit clamp of every explorer: null, or a number > 0 (inf: no clamp either).

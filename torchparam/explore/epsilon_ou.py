@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from torchparam.checks import Number, integer, number, register_hparams
-from torchparam.explore.base import Decision, Exploration, ExplorationModule, Transition
+from torchparam.explore.base import Decision, Exploration, ExplorationModule, Transition, episodic_schedule
 from torchparam.functional import draw, epsilon_explore, epsilon_greedy_probs, linear_anneal, run_index
 from torchparam.spaces import ParamAction, ParamActionSpace
 
@@ -72,6 +72,12 @@ class EpsilonOUExplorer(ExplorationModule):
         self.register_buffer("ou_state", torch.zeros(runs, num_actions, num_params))
         self.num_actions, self.num_params = num_actions, num_params
         self.check_hparams()
+
+    def episode_settings(self) -> list[tuple[str, str]]:
+        if self.epsilon_steps > 0:
+            return []
+        return episodic_schedule(self.epsilon_episodes, self.epsilon_initial, self.epsilon_final,
+                                 steps_key="explorer.epsilon_steps")
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` the epsilon of the next decision."""

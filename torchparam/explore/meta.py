@@ -15,6 +15,7 @@ from torchparam.explore.base import (
     Transition,
     check_clamp,
     derived,
+    episodic_schedule,
     fill_missing_buffers,
 )
 from torchparam.functional import (
@@ -270,6 +271,13 @@ class MetaExplorer(ExplorationModule):
         m = self.meta_parameter() if m is None else m
         shift = derived(self, "shift", width_shift, self.sigma_max, self.sigma_zero)
         return sigmoid_width(self.g * m, self.sigma_max, self.sigma_zero, shift).clamp(min=SIGMA_FLOOR)
+
+    def episode_settings(self) -> list[tuple[str, str]]:
+        kept = [("explorer.signal=episode", "the averages, which read each episode's return, would never move; "
+                 "set explorer.signal=step")] if bool(self.episodic.any()) else []
+        if self.choice == "epsilon":
+            kept += episodic_schedule(self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
+        return kept
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""

@@ -14,6 +14,7 @@ from torchparam.explore.base import (
     ExplorationModule,
     Transition,
     check_clamp,
+    episodic_schedule,
     fill_missing_buffers,
 )
 from torchparam.explore.meta import (
@@ -202,6 +203,11 @@ class MetaStateExplorer(ExplorationModule):
         """Checkpoints from before ``choice`` lack epsilon's buffers: they keep the config's values, 0 episodes."""
         fill_missing_buffers(self, state_dict, prefix, zero=("episodes",), kept=("epsilon_initial", "epsilon_final"))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def episode_settings(self) -> list[tuple[str, str]]:
+        if self.choice != "epsilon":
+            return []
+        return episodic_schedule(self.epsilon_episodes, self.epsilon_initial, self.epsilon_final)
 
     def epsilon_now(self) -> Tensor:
         """``[R]`` epsilon of the next decision with ``choice="epsilon"`` (linear in the episodes done)."""

@@ -187,7 +187,10 @@ class PDQNLearner(nn.Module):
         self.nets = 1 if shared else runs
         self.obs_dim = integer("obs_dim", obs_dim, ge=1)
         if not isinstance(space, ParamActionSpace) or space.grid is not None:
-            raise ConfigError(f"PDQNLearner needs a continuous ParamActionSpace (no grid), got {space!r}")
+            got = (f"a grid of {space.grid.shape[-1]} points" if isinstance(space, ParamActionSpace)
+                   else type(space).__name__)
+            raise ConfigError(f"PDQNLearner (agent=pdqn) needs continuous parameters (on the paper's task: "
+                              f"env.params=continuous), got {got}")
         k, p = space.num_actions, space.num_params
         sizes = [p] * k if param_sizes is None else [integer(f"param_sizes[{i}]", s, ge=0, le=p)
                                                      for i, s in enumerate(param_sizes)]
@@ -202,6 +205,10 @@ class PDQNLearner(nn.Module):
         number("priority_beta", priority_beta, ge=0, le=1)
         self.batch_size = integer("batch_size", batch_size, ge=1)
         self.learning_starts = max(integer("learning_starts", learning_starts, ge=0), self.batch_size)
+        if replay_capacity < self.learning_starts:  # the replay would never hold enough to start: no update ever
+            raise ConfigError(f"replay_capacity must be at least max(learning_starts, batch_size) = "
+                             f"{self.learning_starts} (transitions stored before the first update), "
+                             f"got {replay_capacity}")
         self.updates_per_step = integer("updates_per_step", updates_per_step, ge=0)
         self.update_every = integer("update_every", update_every, ge=1)
         self.beta = number("beta", beta, ge=0, le=1)

@@ -102,6 +102,13 @@ def test_a_refused_learner_setting_is_named_as_its_config_key(override, message)
     assert str(info.value).startswith(message), str(info.value)
 
 
+def test_equal_observation_bounds_are_named_by_entry():
+    """Equal bounds said 'obs_low < obs_high must be finite', a reason that did not apply."""
+    with pytest.raises(ConfigError, match=r"^agent.obs_high must exceed obs_low in every entry, got obs_low\[8\] = "
+                                          r"0.0 and obs_high\[8\] = 0.0$"):
+        platform_experiment("agent.obs_low=[0,0,0,0,0,0,0,0,0]", "agent.obs_high=[1,1,1,1,1,1,1,1,0]")
+
+
 def test_the_priority_exponents_are_checked_without_prioritized_replay_too():
     with pytest.raises(ConfigError, match=r"^agent.priority_beta must be a finite number in \[0, 1\], got 2"):
         platform_experiment("agent.prioritized=false", "agent.priority_beta=2")

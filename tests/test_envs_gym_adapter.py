@@ -98,6 +98,20 @@ def test_env_with_an_unsupported_action_space_fails_naming_it():
         GymAdapter(1, id="NoSuchEnv-v9")
 
 
+@pytest.mark.parametrize("env_id, make_kwargs, message", [
+    # a keyword the environment does not take escaped as a TypeError from Hydra's instantiate, exit code 1
+    ("torchparam/Platform-v0", {"scale": 2}, "env.make_kwargs.scale: torchparam/Platform-v0 refused its keyword "
+                                             "arguments {'scale': 2}: PlatformEnv.__init__() got an unexpected"),
+    # a bad value was named after the environment's class, not the config key
+    ("torchparam/Goal-v0", {"max_steps": 0}, "env.make_kwargs.max_steps: torchparam/Goal-v0 refused its keyword "
+                                             "arguments {'max_steps': 0}: GoalEnv: max_steps must be a positive"),
+])
+def test_a_keyword_the_environment_refuses_is_named_as_its_config_key(env_id, make_kwargs, message):
+    with pytest.raises(ConfigError) as info:
+        GymAdapter(1, id=env_id, make_kwargs=make_kwargs)
+    assert str(info.value).startswith(message), str(info.value)
+
+
 def test_the_chosen_action_gets_its_parameters_and_the_others_valid_fillers():
     for env_id in ("test/Counter-v0", "test/CounterOneOf-v0"):
         Counter.received = []

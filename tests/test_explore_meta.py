@@ -235,7 +235,9 @@ def test_meta_without_noise_draws_nothing():
 
 
 @pytest.mark.parametrize("key,value,match", [
-    ("tau1", 0.0, "explorer.tau1 must be a finite number > 0, got 0.0"), ("tau2", -1.0, "explorer.tau2"),
+    ("tau1", 0.0, "explorer.tau1 must be a finite number >= 1, got 0.0"), ("tau2", -1.0, "explorer.tau2"),
+    # r += (x - r) / 0.3 diverged: a numerical stop at step 104 instead of a config error
+    ("tau1", 0.3, "explorer.tau1 must be a finite number >= 1, got 0.3"),
     ("mu", -0.1, "explorer.mu"),
     ("g", float("nan"), "explorer.g"), ("sigma_zero", 25.0, "explorer.sigma_zero"), ("noise", -1.0, "explorer.noise"),
     ("noise_hold", 0, "explorer.noise_hold"), ("reading", "both", "explorer.reading"),

@@ -141,7 +141,7 @@ def test_state_dict_round_trip_keeps_memories_and_table():
     ({"state_id": "pca"}, "explorer.state_id must be one of"),
     ({"resolution": 0.0}, "explorer.resolution must be a finite number > 0, got 0.0"),
     ({"reading": "both"}, "explorer.reading must be one of"),
-    ({"tau1": -1.0}, "explorer.tau1 must be a finite number > 0, got -1.0"),
+    ({"tau1": -1.0}, "explorer.tau1 must be a finite number >= 1, got -1.0"),
     ({"sigma_zero": 30.0}, "explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], got 30.0"),
     ({"choice": "greedy"}, "explorer.choice must be one of"),
     ({"choice": "epsilon", "epsilon_final": 1.5}, "explorer.epsilon_final must be"),

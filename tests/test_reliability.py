@@ -54,7 +54,7 @@ def cli(*args, **kwargs):
     (["explorer=epsilon", "+sweep.explorer.eps_start=[5]"],
      "sweep.explorer.eps_start must be a finite number in [0, 1]"),
     (["explorer=meta", "+sweep.explorer.m=[1]"], "sweep.explorer.m: not a per-run hyper-parameter"),
-    (["explorer=meta", "+sweep.explorer.tau1=[0]"], "sweep.explorer.tau1 must be a finite number > 0, got 0"),
+    (["explorer=meta", "+sweep.explorer.tau1=[0]"], "sweep.explorer.tau1 must be a finite number >= 1, got 0"),
     (["+sweep.agent.gamma=[2]"], "sweep.agent.gamma must be a finite number in [0, 1], got 2"),
     (["+sweep.explorer.sigma=[abc]"], "sweep.explorer.sigma must be a finite number > 0, got 'abc'"),
     (["explorer=meta", "+sweep.explorer.sigma_zero=[30]"],
@@ -109,11 +109,31 @@ def test_the_fixed_explorer_refuses_a_beta_that_is_not_finite(value):
     ("seed=100000000000000000000", "seed must be an integer in [0, "),
     ("runs=100000000000000000000", "runs x steps must be at most 2,147,483,647"),
     ("seed=-1", "seed must be an integer in [0, "),
+    # each combination has runs runs of its own: 3 x 1,000 x 1,000,000 passed the check of runs x steps
+    ("runs=1000 steps=1000000 +sweep.explorer.sigma=[5,10,19]", "runs x sweep combinations x steps must be at "
+                                                                 "most 2,147,483,647 (one int32 index of every "
+                                                                 "recorded value), got 1,000 x 3 x 1,000,000"),
+    ("metrics.quantiles=[0.5,2]", "metrics.quantiles[1] must be a finite number in [0, 1], got 2"),
 ])
 def test_huge_runs_and_seeds_are_refused_by_name(override, message):
     with pytest.raises(ConfigError) as info:
-        build_experiment(compose_config(override))
+        build_experiment(compose_config(*override.split()))
     assert message in str(info.value)
+
+
+@pytest.mark.parametrize("device", ["cuda:5", "cuda:x"])
+def test_a_cuda_device_the_machine_lacks_is_refused_by_name(monkeypatch, device):
+    """On a one-GPU machine device=cuda:5 failed later, inside torch ('invalid device ordinal')."""
+    import torch
+
+    from torchparam.config import check_run_config
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    with pytest.raises(ConfigError, match=rf"^device must be 'cuda' or 'cuda:N' with N below the 1 CUDA device\(s\) "
+                                          rf"this machine has, got '{device}'$"):
+        check_run_config(compose_config(f"device={device}"))
+    check_run_config(compose_config("device=cuda:0"))
 
 
 def test_a_sweep_of_an_agent_without_per_run_settings_says_so_and_offers_a_multirun():

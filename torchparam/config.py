@@ -442,8 +442,8 @@ def check_run_config(cfg: DictConfig) -> None:
         if cfg.compile and cfg[key] % cfg.compile:
             raise ConfigError(f"compile={cfg.compile} must divide {key}={cfg[key]} (the loop writes at chunk ends)")
     choice("metrics.keep", cfg.metrics.keep, ("all", "mean"))
-    for q in cfg.metrics.quantiles:
-        number("metrics.quantiles[]", q, ge=0.0, le=1.0)
+    for i, q in enumerate(cfg.metrics.quantiles):
+        number(f"metrics.quantiles[{i}]", q, ge=0.0, le=1.0)
     integer("dashboard.points", cfg.dashboard.points, ge=0)
     device = str(cfg.device)
     if not (device == "cpu" or device.startswith("cuda")):
@@ -453,6 +453,11 @@ def check_run_config(cfg: DictConfig) -> None:
 
         if not torch.cuda.is_available():
             raise ConfigError(f"device={device!r} was asked for, but this torch build sees no CUDA device")
+        index = device.partition(":")[2]
+        count = torch.cuda.device_count()
+        if index and not (index.isdigit() and int(index) < count):
+            raise ConfigError(f"device must be 'cuda' or 'cuda:N' with N below the {count} CUDA device(s) "
+                              f"this machine has, got {device!r}")
 
 
 def to_container(cfg: DictConfig) -> dict:

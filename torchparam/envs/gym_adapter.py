@@ -243,6 +243,12 @@ class GymAdapter(TensorEnv):
             probe = gymnasium.make(id, **kwargs)
         except gymnasium.error.Error as err:
             raise ConfigError(f"env.id must be a registered Gymnasium environment id, got {id!r} ({err})") from None
+        except (TypeError, ValueError) as err:  # the environment's own refusal of a keyword or of its value
+            named = [key for key in kwargs if key in str(err)]
+            key = named[0] if named else None
+            where = ("env.max_episode_steps" if key == "max_episode_steps" and max_episode_steps is not None
+                     else f"env.make_kwargs.{key}" if key else "env.make_kwargs")
+            raise ConfigError(f"{where}: {id} refused its keyword arguments {kwargs}: {err}") from None
         try:
             self.layout = ActionLayout(probe.action_space)
             self.obs_layout = ObservationLayout(probe.observation_space)

@@ -41,7 +41,8 @@ CHOICES = ("softmax", "epsilon")
 #: The per-run hyper-parameters the meta explorers share: the averages' time constants, the meta
 #: learning rate, F (b0, slope) and G (g, sigma_max, sigma_zero).
 META_HPARAMS = {
-    "tau1": Number(gt=0), "tau2": Number(gt=0), "mu": Number(ge=0), "b0": Number(), "slope": Number(ge=0),
+    # time constants in steps: below 1 the average r += (x - r) / tau overshoots x, below 0.5 it diverges
+    "tau1": Number(ge=1), "tau2": Number(ge=1), "mu": Number(ge=0), "b0": Number(), "slope": Number(ge=0),
     "g": Number(ge=0), "sigma_max": Number(gt=0), "sigma_zero": Number(gt=0),
 }
 

@@ -265,8 +265,12 @@ class PDQNLearner(nn.Module):
         if obs_low is not None:
             lo = torch.as_tensor(obs_low, dtype=torch.float32).reshape(obs_dim)
             hi = torch.as_tensor(obs_high, dtype=torch.float32).reshape(obs_dim)
-            if not bool(torch.isfinite(lo).all() & torch.isfinite(hi).all() & (hi > lo).all()):
-                raise ConfigError(f"obs_low < obs_high must be finite, got {lo.tolist()} and {hi.tolist()}")
+            if not bool(torch.isfinite(lo).all() & torch.isfinite(hi).all()):
+                raise ConfigError(f"obs_low and obs_high must be finite, got {lo.tolist()} and {hi.tolist()}")
+            if not bool((hi > lo).all()):
+                i = int((hi <= lo).nonzero()[0, 0])
+                raise ConfigError(f"obs_high must exceed obs_low in every entry, got obs_low[{i}] = {lo[i].item()} "
+                                  f"and obs_high[{i}] = {hi[i].item()}")
             self.register_buffer("obs_scale", 2.0 / (hi - lo))
             self.register_buffer("obs_shift", -1.0 - lo * 2.0 / (hi - lo))
         else:

@@ -100,6 +100,9 @@ def main() -> None:
     add("--threads", type=int, default=1)
     add("--out", type=Path, default=None, help="write results JSON here")
     args = parser.parse_args()
+    for name in ("runs", "steps", "eval_every", "eval_episodes"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     torch.set_num_threads(args.threads)
 
     env, eval_env, learner = build(args)

@@ -80,6 +80,14 @@ def main() -> None:
     parser.add_argument("--figure", type=Path, default=None, help="PNG of the curves (default: OUT/platform.png)")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for every explorer, e.g. agent.alpha_q=0.02")
     args = parser.parse_args()
+    recipes = sorted(p.stem.removeprefix("platform_") for p in Path(CONF, "experiment").glob("platform_*.yaml"))
+    unknown = [name for name in args.explorers if name not in recipes or name == "base"]
+    if unknown:  # Hydra skips a missing optional recipe: the paper's task would train instead, without a word
+        parser.error(f"--explorers {' '.join(unknown)}: no conf/experiment/platform_NAME.yaml; expected some of "
+                     f"{[r for r in recipes if r != 'base']}")
+    for name in ("seeds", "steps", "eval_every", "eval_episodes"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = [(name, args.seeds, args.steps, args.eval_every, args.eval_episodes, args.seed, args.overrides)

@@ -176,6 +176,10 @@ def test_the_goal_preset_with_mpdqn_prior_starts_from_the_hand_crafted_actor():
         cfg = compose("config", overrides=["experiment=bench_platform", "runs=1", "agent.prior=mpdqn_goal"])
     with pytest.raises(ConfigError, match="agent.prior=mpdqn_goal needs 17 observation values and 4 parameters"):
         build_experiment(cfg)
+    # on the task's own bounds the prior's 0.86 meant a leap of 0.86, not 400: a silently wrong start
+    with pytest.raises(ConfigError, match=r"^agent.prior=mpdqn_platform is written for parameters on \[-1, 1\] "
+                                          r"\(env.rescale=true\), got bounds \[\[0.0, 30.0\], \[0.0, 720.0\]"):
+        platform_experiment("agent.prior=mpdqn_platform", "env.rescale=false")
 
 
 def test_value_bounds_from_the_command_line_reach_the_learner():

@@ -527,3 +527,17 @@ def test_benchmark_curves_reads_a_real_runs_curve_and_final_evaluation(tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     final = f"{summary['final_greedy_success']:.3f}"
     assert re.search(rf"\| platform \| 2 \| [\d.]+, [\d.]+ \| {final} \+- [\d.]+ at 200 \|", out), out
+
+
+@pytest.mark.parametrize("script, args, message", [
+    # Hydra skips a missing optional recipe: --explorers kalman trained the paper's task instead, without a word
+    ("examples/train_platform.py", ["--explorers", "kalman"],
+     "--explorers kalman: no conf/experiment/platform_NAME.yaml; expected some of ['epsilon', 'fixed', 'meta', "
+     "'meta_state']"),
+    ("examples/train_platform.py", ["--eval-every", "0"], "--eval-every must be at least 1, got 0"),  # 1 % 0
+    ("examples/train_deep.py", ["--eval-every", "0"], "--eval-every must be at least 1, got 0"),
+])
+def test_training_examples_refuse_arguments_that_cannot_work_before_training(script, args, message):
+    res = subprocess.run([sys.executable, script, *args], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr

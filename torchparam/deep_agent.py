@@ -90,6 +90,10 @@ class PDQNAgent(nn.Module):
         self.reward_scale = number("agent.reward_scale", reward_scale, gt=0)
         if prior is not None:
             weight, bias = priors.prior(prior, obs_dim, self.learner.last_params.shape[1])
+            if not bool((space.low == -1).all() and (space.high == 1).all()):  # the priors speak [-1, 1]
+                ranges = [[lo, hi] for lo, hi in zip(space.low.flatten().tolist(), space.high.flatten().tolist())]
+                raise ConfigError(f"agent.prior={prior} is written for parameters on [-1, 1] (env.rescale=true), "
+                                  f"got bounds {ranges}")
             self.learner.set_initial_params(bias, weight)
         self._scratch: tuple[Tensor, Tensor] | None = None
         self._generator: torch.Generator | None = None  # the loop's, handed to act: minibatches draw from it

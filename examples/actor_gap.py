@@ -139,9 +139,12 @@ def main(argv=None) -> None:
     parser.add_argument("--batches", type=int, default=20, help="replay minibatches for the ascent shares")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    for name in ("episodes", "draws", "batches"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")
     torch.set_num_threads(1)
     cfg, exp = load_run(args.run_dir)
-    learner, runs = exp.agent.learner, int(cfg.runs)
+    learner, runs = exp.agent.learner, exp.env.runs  # runs x sweep combinations
     success = cfg.evaluate.get("success_return")
     gaps: list[list[float]] = [[] for _ in range(runs)]
     gen = torch.Generator().manual_seed(args.seed)

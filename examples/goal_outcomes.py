@@ -111,7 +111,7 @@ def main(argv=None) -> None:
     cfg, exp = load_run(args.run_dir)
     if cfg.env.get("id") != "torchparam/Goal-v0":
         raise SystemExit(f"{args.run_dir} did not train on torchparam/Goal-v0 (env.id: {cfg.env.get('id')!r})")
-    env = build(cfg.env, runs=int(cfg.runs), device=torch.device("cpu"))
+    env = build(cfg.env, runs=exp.env.runs, device=torch.device("cpu"))  # runs x sweep combinations
     tallies = tally(exp.agent, env, args.episodes, torch.Generator().manual_seed(args.seed))
     print(f"{args.run_dir} at step {exp.t}: {args.episodes} greedy episodes per run")
     for r, t in enumerate(tallies):

@@ -46,11 +46,13 @@ def main(argv=None) -> None:
     parser.add_argument("--episodes", type=int, default=1000, help="greedy episodes per run and policy")
     parser.add_argument("--seed", type=int, default=0, help="the evaluation seed, the same for every policy")
     args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be at least 1, got {args.episodes}")
     torch.set_num_threads(1)
     cfg, exp = load_run(args.run_dir)
     if not hasattr(exp.agent, "learner"):
         raise SystemExit(f"{args.run_dir} is not an agent=pdqn run")
-    runs, success = int(cfg.runs), cfg.evaluate.get("success_return")
+    runs, success = exp.env.runs, cfg.evaluate.get("success_return")  # runs x sweep combinations
     print(f"{args.run_dir} at step {exp.t}: {args.episodes} greedy episodes per run and policy, seed {args.seed}")
     scores: dict[str, np.ndarray] = {}
     for name, learner in policies(exp.agent.learner).items():

@@ -160,6 +160,13 @@ def test_bad_configuration_raises_naming_the_key(kwargs, message):
     ({"num_actions": 0.5}, "env.num_actions must be a positive integer, got 0.5"),
     ({"features": "pixels"}, "env.features must be one of ['bias', 'tcds'], got 'pixels'"),
     ({"reward": None}, "env.reward must be one of"),
+    # the task ran and could never be solved / every reward was NaN
+    ({"low": 0.0, "high": 10.0}, "env.alternate[0]'s optimal parameter must lie in [env.low, env.high] = [0, 10], "
+                                 "got -50"),
+    ({"schedule": [[0, "a2", 20.0], [10, "a6", 120.0]]}, "env.schedule[1]'s optimal parameter must lie in "
+                                                         "[env.low, env.high] = [-100, 100], got 120"),
+    ({"reward": "code", "e_min": -10.0, "e0": 0.0}, "env.reward=code divides by the middle of [env.e_min, "
+                                                    "env.e_max], which is 0 for [-10, 10]"),
 ])
 def test_loose_input_is_refused_naming_key_expected_and_got(kwargs, message):
     with pytest.raises(ConfigError) as err:

@@ -133,6 +133,10 @@ def test_default_tuples_are_drawn_once_from_the_schedule_seed():
     ({"alternate": [[]], "contexts": 1}, "env.alternate[0] must be a non-empty list of [action, param] entries"),
     ({"contexts": 2, "alternate": [[("a1", 0.0)]]}, "one list of (action, param) tuples per context (2), got 1"),
     ({"alternate": [[("a9", 0.0)]], "contexts": 1}, "env.alternate[0]"),
+    # the default targets were drawn in [-80, 80] whatever the range: a task that could never be solved
+    ({"low": 0.0, "high": 10.0}, "[0]'s optimal parameter must lie in [env.low, env.high] = [0, 10], got "),
+    ({"alternate": [[("a1", 20.0), ("a2", 200.0)]], "contexts": 1},
+     "env.alternate[0][1]'s optimal parameter must lie in [env.low, env.high] = [-100, 100], got 200"),
 ])
 def test_bad_values_raise_naming_the_key(kwargs, message):
     with pytest.raises(ValueError, match=None) as err:

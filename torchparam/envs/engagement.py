@@ -53,9 +53,21 @@ def check_dynamics(e0: Any, e_min: Any, e_max: Any, eta_up: Any, eta_down: Any, 
     e_min = number("env.e_min", e_min)
     e_max = number("env.e_max", e_max, gt=e_min)
     number("env.e0", e0, gt=e_min, le=e_max)
+    if reward == "code" and e_min + e_max == 0:  # its reward divides by the middle of [e_min, e_max]
+        raise ConfigError(f"env.reward=code divides by the middle of [env.e_min, env.e_max], which is 0 for "
+                          f"[{e_min:g}, {e_max:g}]; shift the range or use env.reward=paper")
     return Dynamics(e_min, e_max, number("env.eta_up", eta_up, ge=0, le=1),
                     number("env.eta_down", eta_down, ge=0, le=1), number("env.sigma_star", sigma_star, gt=0),
                     choice("env.reward", reward, REWARDS), number("env.lam", lam, ge=0, le=1))
+
+
+def check_reachable(schedule: Schedule, where: str, low: float, high: float, note: str = "") -> None:
+    """Refuse an optimal parameter outside ``[env.low, env.high]``: no action could reach it, so the task
+    could never be solved (``where[i]`` names the entry)."""
+    for i, mu in enumerate(schedule.params):
+        if not low <= mu <= high:
+            raise ConfigError(f"{where}[{i}]'s optimal parameter must lie in [env.low, env.high] = [{low:g}, "
+                              f"{high:g}], got {mu:g}{note}")
 
 
 def reengagement(param: Tensor, mu_star: float | Tensor, sigma_star: float) -> Tensor:
@@ -186,6 +198,7 @@ class EngagementTask(TensorEnv):
         else:
             raise ConfigError("env.schedule must be null (alternate every env.switch_period steps) or a non-empty "
                               f"list of [start, action, param] entries, got {schedule!r}")
+        check_reachable(self.schedule, "env.alternate" if schedule is None else "env.schedule", low, high)
         self.runs = runs
         self.device = torch.device(device)
         self.space = ParamActionSpace.uniform(num_actions, 1, low, high, grid_points if params == "grid" else None)

@@ -10,7 +10,7 @@ from torch import Tensor
 
 from torchparam.checks import choice, integer, number
 from torchparam.envs.base import StepResult, TensorEnv, flag
-from torchparam.envs.engagement import check_dynamics, engagement_step
+from torchparam.envs.engagement import check_dynamics, check_reachable, engagement_step
 from torchparam.envs.schedule import Schedule
 from torchparam.errors import ConfigError
 from torchparam.spaces import ParamAction, ParamActionSpace
@@ -122,6 +122,9 @@ class MultiContextEngagement(TensorEnv):
                               f"({contexts}), got {got}")
         self.schedules = [Schedule.alternating(t, switch_period, num_actions, where=f"env.alternate[{s}]")
                           for s, t in enumerate(tuples)]
+        drawn = " (drawn by default as multiples of 10 in [-80, 80]; set env.alternate)" if alternate is None else ""
+        for s, schedule in enumerate(self.schedules):
+            check_reachable(schedule, f"env.alternate[{s}]", low, high, drawn)
         self.offsets = [(s * switch_period) // contexts if stagger else 0 for s in range(contexts)]
         self.runs, self.contexts = runs, contexts
         self.device = torch.device(device)

@@ -37,6 +37,7 @@ import torch
 
 from torchparam.agent import ParamActorCritic
 from torchparam.envs.engagement import EngagementTask
+from torchparam.errors import ConfigError
 from torchparam.explore.base import Transition
 from torchparam.explore.meta import MetaExplorer
 
@@ -73,12 +74,33 @@ STAGES: dict[str, dict[str, list[Any]]] = {
 }
 
 
+#: the grid's words and the values each may take (the rest are numbers)
+WORDS = {"reading": ("integrated", "direct"), "long_average": ("r_bar", "r")}
+
+
 def parse_grid(text: str) -> dict[str, list[Any]]:
-    """``'reading=integrated,direct;tau2=10,50'`` -> ``{'reading': [...], 'tau2': [10.0, 50.0]}``."""
+    """``'reading=integrated,direct;tau2=10,50'`` -> ``{'reading': [...], 'tau2': [10.0, 50.0]}``.
+
+    A key that is not searched, a word that is not one of its values, or a value that is not a number is
+    refused naming it (a typo was ignored, and an unknown reading silently ran as ``direct``)."""
     grid: dict[str, list[Any]] = {}
+    known = sorted({*EXPLORER_KEYS, *AGENT_KEYS, *WORDS})
     for part in filter(None, text.split(";")):
-        key, values = part.split("=")
-        grid[key.strip()] = [v if key.strip() in ("reading", "long_average") else float(v) for v in values.split(",")]
+        key, sep, values = part.partition("=")
+        key = key.strip()
+        if not sep or key not in known:
+            raise SystemExit(f"--grid {part!r}: expected KEY=V1,V2 with KEY one of {known}")
+        words = values.split(",")
+        if key in WORDS:
+            bad = [w for w in words if w not in WORDS[key]]
+            if bad:
+                raise SystemExit(f"--grid {key}: expected values among {list(WORDS[key])}, got {bad}")
+            grid[key] = words
+            continue
+        try:
+            grid[key] = [float(v) for v in words]
+        except ValueError:
+            raise SystemExit(f"--grid {key}: expected numbers, got {values!r}") from None
     return grid
 
 
@@ -114,6 +136,8 @@ def simulate(settings: list[dict[str, Any]], seeds: int, steps: int = 4000, swit
                             .repeat_interleave(seeds))
     for key in AGENT_KEYS:
         getattr(agent, key).copy_(column(key, getattr(agent, key)[0].item()))
+    explorer.check_hparams()  # the library's own checks of the values written in (sigma_zero <= sigma_max, ...)
+    agent.check_hparams()
     eng, beta, sigma = (torch.empty(runs, steps) for _ in range(3))
     dead = torch.zeros(runs, dtype=torch.bool)  # runs whose agent diverged (large alpha_actor * delta)
     obs = env.reset(generator)
@@ -185,6 +209,9 @@ def main() -> None:
                         help="re-run the best --take passing settings of these --json files (ignores the grid)")
     parser.add_argument("--take", type=int, default=40)
     args = parser.parse_args()
+    if args.steps <= args.switch_period or args.seeds < 1:  # the scores read the widths after each switch
+        parser.error(f"--steps must exceed --switch-period ({args.switch_period}) and --seeds be at least 1, got "
+                     f"{args.steps} and {args.seeds}")
     torch.set_num_threads(1)
     grid = dict(STAGES[args.stage]) if args.stage else {}
     grid.update(parse_grid(args.grid))
@@ -200,8 +227,11 @@ def main() -> None:
     start, rows = time.time(), []
     for c in range(0, len(settings), args.chunk):
         part = settings[c:c + args.chunk]
-        rows += evaluate(simulate(part, args.seeds, args.steps, args.switch_period, args.seed + c), part,
-                         args.switch_period)
+        try:
+            curves = simulate(part, args.seeds, args.steps, args.switch_period, args.seed + c)
+        except ConfigError as error:  # a value of the grid the library refuses, named by its key
+            raise SystemExit(f"--grid: {error}") from None
+        rows += evaluate(curves, part, args.switch_period)
     print(f"{len(settings)} settings x {args.seeds} seeds, {args.steps} steps: {time.time() - start:.0f} s")
     if args.json:
         with open(args.json, "w") as f:

@@ -17,6 +17,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
+from torchparam.errors import ConfigError
 from torchparam.explore.base import Transition
 from torchparam.spaces import ParamActionSpace
 
@@ -543,3 +544,21 @@ def test_training_examples_refuse_arguments_that_cannot_work_before_training(scr
     res = subprocess.run([sys.executable, script, *args], cwd=ROOT, env=ENV, capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_the_meta_search_grid_refuses_unknown_keys_words_and_numbers():
+    """A typo (tau=3) was ignored and reading=integratd ran as direct, both without a word."""
+    parse = load("meta_search").parse_grid
+    assert parse("reading=integrated,direct;tau2=10,50") == {"reading": ["integrated", "direct"], "tau2": [10.0, 50.0]}
+    for text, message in [("tau=3,10", "--grid 'tau=3,10': expected KEY=V1,V2 with KEY one of ['alpha_actor'"),
+                          ("reading=integratd", "--grid reading: expected values among ['integrated', 'direct'], "
+                                                "got ['integratd']"),
+                          ("mu=x", "--grid mu: expected numbers, got 'x'")]:
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            parse(text)
+
+
+def test_the_meta_search_checks_the_values_it_writes_into_the_explorer():
+    with pytest.raises(ConfigError, match=re.escape("explorer.sigma_zero must lie in (0, explorer.sigma_max = 20.0], "
+                                                    "got 50.0")):
+        load("meta_search").simulate([{"sigma_zero": 50.0}], seeds=1, steps=5)

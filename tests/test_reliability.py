@@ -121,6 +121,12 @@ def test_huge_runs_and_seeds_are_refused_by_name(override, message):
     assert message in str(info.value)
 
 
+def test_a_failed_kalman_filter_names_the_config_key_that_repairs_it(tmp_path):
+    with pytest.raises(FloatingPointError, match=r"use on_failure='repair' to add a diagonal jitter instead "
+                                                 r"\(explorer.on_failure=repair on the command line\)$"):
+        run_experiment(compose_config("explorer=kalman", "explorer.eta=0.5", "agent=pdqn"), tmp_path / "run")
+
+
 @pytest.mark.parametrize("device", ["cuda:5", "cuda:x"])
 def test_a_cuda_device_the_machine_lacks_is_refused_by_name(monkeypatch, device):
     """On a one-GPU machine device=cuda:5 failed later, inside torch ('invalid device ordinal')."""

@@ -209,15 +209,21 @@ class KalmanExplorer(ExplorationModule):
                               "next_obs differ; for one-hot observations set explorer.states to their length")
         self.predict()
         reward, terminated = transition.reward.to(self.filter.mean.dtype), transition.terminated.bool()
-        if self.states == 1:  # the entries are the actions; the next state's values are all of them
-            self.state_of(transition.obs)
-            self.filter.update(transition.action.action.long(), reward, next_index="all", terminated=terminated,
-                               check=False)
-        else:
-            state, next_state = self.state_of(transition.obs), self.state_of(transition.next_obs)
-            index = state * self.num_actions + transition.action.action.long()
-            self.filter.update(index, reward, next_index=self._entries(next_state), terminated=terminated, check=False)
-            self.state.copy_(next_state)  # for stats: the values of the state reached
+        try:
+            if self.states == 1:  # the entries are the actions; the next state's values are all of them
+                self.state_of(transition.obs)
+                self.filter.update(transition.action.action.long(), reward, next_index="all", terminated=terminated,
+                                   check=False)
+            else:
+                state, next_state = self.state_of(transition.obs), self.state_of(transition.next_obs)
+                index = state * self.num_actions + transition.action.action.long()
+                self.filter.update(index, reward, next_index=self._entries(next_state), terminated=terminated,
+                                   check=False)
+                self.state.copy_(next_state)  # for stats: the values of the state reached
+        except FloatingPointError as error:  # the filter speaks of its keyword; here it is a config key
+            if "on_failure='repair'" not in str(error):
+                raise
+            raise FloatingPointError(f"{error} (explorer.on_failure=repair on the command line)") from None
         self._set_predicted(False)
 
     def stats(self) -> dict[str, Tensor]:

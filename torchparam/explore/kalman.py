@@ -205,8 +205,10 @@ class KalmanExplorer(ExplorationModule):
         """Correct the filter with the executed action and its reward."""
         if self.states == 1 and transition.obs is not transition.next_obs \
                 and not torch.equal(transition.obs, transition.next_obs):
-            raise ConfigError("explorer.states=1 needs a constant observation (a single state), but obs and "
-                              "next_obs differ; for one-hot observations set explorer.states to their length")
+            raise ConfigError(f"explorer.states=1 needs a constant observation (a single state), but obs and "
+                              f"next_obs differ; explorer=kalman is tabular: on one-hot observations set "
+                              f"explorer.states to their length ({transition.obs.shape[-1]} here), and a task with "
+                              f"continuous observations needs another explorer")
         self.predict()
         reward, terminated = transition.reward.to(self.filter.mean.dtype), transition.terminated.bool()
         try:

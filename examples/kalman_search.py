@@ -21,6 +21,7 @@ import torch
 
 from torchparam.agent import ParamActorCritic
 from torchparam.envs.engagement import EngagementTask
+from torchparam.errors import ConfigError
 from torchparam.explore.base import Transition
 from torchparam.explore.kalman import KalmanExplorer
 
@@ -42,6 +43,7 @@ def simulate(settings: list[dict[str, float]], seeds: int, task: str, seed: int 
     explorer = KalmanExplorer(runs, env.space.num_actions, env.space.num_params, gamma=0.7, on_failure="repair")
     for key in ("beta", "phi", "nu"):
         getattr(explorer, key).copy_(torch.tensor([s[key] for s in settings]).repeat_interleave(seeds))
+    explorer.check_hparams()  # the library's own checks of the values written in (beta >= 0, ...)
     eng, widths = torch.empty(runs, steps), torch.empty(runs, steps, env.space.num_actions)
     obs = env.reset(generator)
     for t in range(steps):
@@ -65,13 +67,21 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    grid = {k: [float(v) for v in getattr(args, k).split(",")] for k in ("beta", "phi", "nu")}
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    try:
+        grid = {k: [float(v) for v in getattr(args, k).split(",")] for k in ("beta", "phi", "nu")}
+    except ValueError as error:
+        parser.error(f"--beta, --phi and --nu take comma-separated numbers: {error}")
     settings = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())]
     start, results = time.time(), {}
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a repaired covariance warns; do not stop
         for task in TASKS:
-            results[task] = simulate(settings, args.seeds, task, args.seed)
+            try:
+                results[task] = simulate(settings, args.seeds, task, args.seed)
+            except ConfigError as error:  # a grid value the library refuses, named by its key
+                parser.error(str(error))
     print(f"{len(settings)} settings x {args.seeds} seeds: {time.time() - start:.0f} s")
     print("beta   phi   nu     | fig1c E  widths moved | difficult E  widths moved")
     for i, s in enumerate(settings):

@@ -539,6 +539,9 @@ def test_benchmark_curves_reads_a_real_runs_curve_and_final_evaluation(tmp_path)
     ("examples/train_deep.py", ["--eval-every", "0"], "--eval-every must be at least 1, got 0"),
     ("examples/actor_gap.py", ["no_run", "--draws", "0"], "--draws must be at least 1, got 0"),  # an IndexError
     ("examples/target_policy.py", ["no_run", "--episodes", "0"], "--episodes must be at least 1, got 0"),
+    # the grid was written into the explorer's buffers without the library's checks
+    ("examples/kalman_search.py", ["--beta=-1", "--seeds", "1"], "explorer.beta must be a finite number >= 0, got -1"),
+    ("examples/kalman_search.py", ["--phi", "x"], "--beta, --phi and --nu take comma-separated numbers"),
 ])
 def test_training_examples_refuse_arguments_that_cannot_work_before_training(script, args, message):
     res = subprocess.run([sys.executable, script, *args], cwd=ROOT, env=ENV, capture_output=True, text=True,

@@ -22,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from torchparam import sweep
 from torchparam.allocator import keep_freed_memory
 from torchparam.checkpoint import CHECKPOINT, load_checkpoint, restore, resume_config
-from torchparam.config import MAX_RUNS_TIMES_STEPS, build, check_run_config, to_container
+from torchparam.config import build, check_run_config, to_container
 from torchparam.errors import CheckpointError, ConfigError, OutputError
 from torchparam.evaluate import GreedyEvaluation, is_saved_key, policy_state_of
 from torchparam.experiment import CompiledStepper, EagerStepper, Experiment, Sink, stat_name
@@ -63,7 +63,9 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
         spool_dir: where ``metrics.store=disk`` keeps the trajectories while the run goes (default: a
             temporary folder).
     """
-    check_run_config(cfg)
+    grid = sweep.grid(to_container(cfg.sweep))
+    combos = sweep.combinations(grid)
+    check_run_config(cfg, combinations=len(combos))
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))  # tiny ops: one thread beats a pool that must wake up
     # Softmax probabilities of confident runs fall below 1.2e-38 (a quarter of them for meta at
@@ -72,13 +74,7 @@ def build_experiment(cfg: DictConfig, sinks: Sequence[Sink] | None = None, spool
     keep_freed_memory()  # deep updates: freed activations stay in the heap (torchparam/allocator.py)
     device = torch.device(cfg.device)
     generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-    grid = sweep.grid(to_container(cfg.sweep))
-    combos = sweep.combinations(grid)
     runs = int(cfg.runs) * len(combos)
-    if len(combos) > 1 and runs * int(cfg.steps) > MAX_RUNS_TIMES_STEPS:  # check_run_config saw cfg.runs alone
-        raise ConfigError(f"runs x sweep combinations x steps must be at most {MAX_RUNS_TIMES_STEPS:,} (one int32 "
-                          f"index of every recorded value), got {int(cfg.runs):,} x {len(combos)} x "
-                          f"{int(cfg.steps):,}; sweep fewer values per process or run fewer steps")
     env = build(cfg.env, runs=runs, device=device)
     first = with_first_values(cfg, combos)
     with swept_values_named("agent", combos[0]):

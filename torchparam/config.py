@@ -422,8 +422,9 @@ MAX_RUNS_TIMES_STEPS = 2**31 - 1
 SEED = Number(integer=True, ge=0, lt=2**64)
 
 
-def check_run_config(cfg: DictConfig) -> None:
-    """Semantic checks of the top-level keys, before any work starts.
+def check_run_config(cfg: DictConfig, combinations: int = 1) -> None:
+    """Semantic checks of the top-level keys, before any work starts (``combinations``: of the run-axis
+    sweep, each with ``runs`` runs of its own).
 
     Raises:
         ConfigError: naming the key, what was expected and what came.
@@ -432,10 +433,12 @@ def check_run_config(cfg: DictConfig) -> None:
     SEED("seed", cfg.seed)
     for key in ("runs", "steps", "flush_every"):
         integer(key, cfg[key], ge=1)
-    if cfg.runs * cfg.steps > MAX_RUNS_TIMES_STEPS:
-        raise ConfigError(f"runs x steps must be at most {MAX_RUNS_TIMES_STEPS:,} (one int32 index of every "
-                          f"recorded value), got {cfg.runs:,} x {cfg.steps:,}; run fewer runs per process "
-                          "(a Hydra multirun of seeds) or fewer steps")
+    if cfg.runs * combinations * cfg.steps > MAX_RUNS_TIMES_STEPS:
+        what, got = (("runs x sweep combinations x steps", f"{cfg.runs:,} x {combinations} x {cfg.steps:,}")
+                     if combinations > 1 else ("runs x steps", f"{cfg.runs:,} x {cfg.steps:,}"))
+        raise ConfigError(f"{what} must be at most {MAX_RUNS_TIMES_STEPS:,} (one int32 index of every recorded "
+                          f"value), got {got}; run fewer runs or sweep values per process (a Hydra multirun) or "
+                          "fewer steps")
     integer("compile", cfg.compile, ge=0)
     integer("checkpoint_every", cfg.checkpoint_every, ge=0)
     for key in ("flush_every", "checkpoint_every"):

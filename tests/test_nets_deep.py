@@ -117,3 +117,13 @@ def test_bad_options_raise_naming_the_key(kwargs, message):
     with pytest.raises(ValueError) as err:
         ParamActorCritic(1, 1, SPACE, **kwargs)
     assert message in str(err.value)
+
+
+def test_bounded_theta_step_matches_the_chain_rule_worked_by_hand():
+    # bounds [0, 4]: c = h = 2; a linear net at w = 0 with x = 2 gives y = 0, so theta = 2 + 2 tanh(-1)
+    # and dtheta/dw = sech^2(-1) x = 0.419974 * 2; a coefficient of 0.5 moves w by 0.419974.
+    actor = Actor(1, 1, 1, 1, bounds=(torch.tensor([[0.0]]), torch.tensor([[4.0]])))
+    x = torch.full((1, 1), 2.0)
+    assert abs(actor(x).item() - (2.0 - 2.0 * 0.7615941559557649)) < 1e-6
+    actor.ascend(x, torch.full((1, 1, 1), 0.5))
+    assert abs(actor.layers[0].weight.item() - 0.41997434161402614) < 1e-6

@@ -49,6 +49,26 @@ def goal_run(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def swept_goal_run(tmp_path_factory):
+    """``runs=1`` with an in-process sweep of two values: the checkpoint holds 2 runs, not ``cfg.runs``."""
+    out = tmp_path_factory.mktemp("swept_goal_run")
+    run("-m", "torchparam.run", "experiment=bench_goal", "runs=1", "steps=200", "evaluate.every=0",
+        "evaluate.final_episodes=0", "progress=false", "+sweep.explorer.b0=[10,20]", f"hydra.run.dir={out}")
+    return out
+
+
+def test_the_diagnosis_examples_play_every_run_of_a_swept_checkpoint(swept_goal_run):
+    d = str(swept_goal_run)
+    outcomes = run("examples/goal_outcomes.py", d, "--episodes", "2", "--bins", "3")
+    assert re.findall(r"^run (\d+): goal", outcomes, re.MULTILINE) == ["0", "1"]
+    gap = run("examples/actor_gap.py", d, "--episodes", "2", "--draws", "4")
+    assert re.findall(r"^run (\d+): gap", gap, re.MULTILINE) == ["0", "1"]
+    policy = run("examples/target_policy.py", d, "--episodes", "2")
+    per_run = re.search(r"^\s*online: success per run \[(.*)\]", policy, re.MULTILINE).group(1)
+    assert len(per_run.split(", ")) == 2
+
+
 def test_custom_env_passes_gymnasium_check_env():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # check_env warns about float32 bounds precision; only errors matter

@@ -9,10 +9,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CORE = ("torchparam", "torchparam.spaces", "torchparam.functional", "torchparam.nets", "torchparam.agent",
-        "torchparam.explore", "torchparam.envs", "torchparam.filters", "torchparam.errors", "torchparam.checks")
+        "torchparam.explore", "torchparam.envs", "torchparam.filters", "torchparam.errors", "torchparam.checks",
+        "torchparam.learners", "torchparam.recorder", "torchparam.experiment", "torchparam.guard")
 #: What the core must not pull in: the app's libraries and modules, and Gymnasium (loaded when asked for).
-APP = ("hydra", "omegaconf", "tensorboard", "matplotlib", "torchparam.config", "torchparam.recorder",
-       "torchparam.app", "torchparam.dashboard", "gymnasium")
+APP = ("hydra", "omegaconf", "tensorboard", "matplotlib", "torchparam.config", "torchparam.sinks",
+       "torchparam.checkpoint", "torchparam.app", "torchparam.dashboard", "gymnasium")
 
 
 def run_python(code: str) -> subprocess.CompletedProcess:

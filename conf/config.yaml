@@ -19,7 +19,7 @@ checkpoint: true       # write checkpoint.pt at the end, on interrupt and on fai
 checkpoint_every: 0    # and every N steps (0: only then); TensorBoard is then flushed at checkpoints
 resume: null           # RUN_DIR: continue that run, in that directory, up to `steps`
 threads: 1             # torch CPU threads (0: torch's default); one is fastest for the step loop's small ops
-compile: 0             # k > 0: torch.compile k steps per call (pays for few runs; compiles ~1 min; must divide flush_every)
+compile: 0             # k > 0: torch.compile k steps per call (pays for few runs; compiles ~1 min; must divide flush_every and checkpoint_every)
 flush_denormal: true   # subnormal floats read as 0 on the CPU (process-wide, like threads): 1.2-1.3x for meta at R >= 1000
 check_finite: true     # stop at the first NaN/inf in Q, theta, V, reward or explorer state
 metrics:               # what metrics.npz keeps

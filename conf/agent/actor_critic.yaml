@@ -7,4 +7,4 @@ defaults:
 
 # Defaults from the search of examples/meta_search.py on the difficult task (paper reward): with
 # gamma 0.9 and rates 0.1 no explorer holds the engagement (fixed sigma 19: 2.0; meta: collapse).
-# deep networks (e.g. hidden: [64, 64]) for multi-state tasks, docs/PLATFORM.md:
+# Deep networks (e.g. hidden: [64, 64]) for multi-state tasks: docs/PLATFORM.md.

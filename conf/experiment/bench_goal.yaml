@@ -37,7 +37,7 @@ agent:
                      # 3 runs, 100,000 steps: success 0.566 with it, against 0.275 at 205,800 steps without
   search_sigma: 0.3  # the draws around the actor's parameters, not uniform: tuning seeds 1000, 0, 4000, 75,000 steps,
                      # success 0.645, 0.369, 0.536 with it against 0.477, 0.407, 0.193 (docs/BENCHMARKS.md)
-  search_weight: 10  # the search's direction x 10 (about 1 / sigma^2: on a par with the gradient's), with
+  search_weight: 10  # the search's direction x 10 (about 1 / sigma^2: on a par with the gradient's)
   target_noise: 0.2  # TD3's target smoothing, which keeps the stronger search from chasing Q's overestimates:
                      # tuning seeds 1000, 0, 4000, 75,000 steps, success 0.730, 0.675, 0.631 against 0.645, 0.369,
                      # 0.536; ten held-out runs (seeds 6000-9000), 300,000 steps, 0.741 +- 0.076, no decay

@@ -9,7 +9,7 @@
 # wide (~20) only while the engagement has collapsed and ~0.1 once it is high (the code's
 # sigma_zero 1 can never exceed 1 here: engagement stays near 0). Over 100 seeds x 4000 steps
 # this setting passes the design card's check in 10 of 10 groups of 10 runs, mean engagement
-# 7.6 +- 1.2, about 9.1-9.7 over the last 200 steps of each phase. The best direct reading
+# 7.42 +- 1.52 (docs/REPRODUCTION.md), about 9.1-9.7 over the last 200 steps of each phase. The best direct reading
 # (the paper's eq. 6, m = mu (r_bar - r_bbar): tau1 1, tau2 400, mu 1, b0 10, g 100, sigma_zero 19,
 # long_average r) also passes but holds less: 7.3 +- 1.2 over 40 seeds.
 # signal=episode (beyond the paper) reads each episode's return at its end instead of every reward:

@@ -1,4 +1,4 @@
-# State-specific meta-learning (beyond the paper, ALGORITHMS.md sec. 3): r_bar, r_bbar and m per state for
+# State-specific meta-learning (beyond the paper, after the authors' group's later work): r_bar, r_bbar and m per state for
 # beta(s), per state-action for sigma(s, a). See docs/MULTISTATE.md. choice=epsilon (beyond the paper), as
 # explorer=meta's: the action chosen epsilon-greedily, its parameters at sigma(s, a) of the chosen action.
 # Defaults and what each key means: MetaStateExplorerConfig in torchparam/config.py (the one place they are

@@ -252,45 +252,60 @@ def test_keep_best_is_refused_without_a_curve_or_without_weights_to_keep():
         load_best_policy({"eval_step": np.array([10])})
 
 
-def test_the_cli_keeps_the_best_policy_of_a_deep_agent(tmp_path):
+# the native Platform (a Gymnasium environment cannot be checkpointed, so its resumed runs start new episodes)
+# (kept small: the native Platform's sub-steps are slow at two runs; seed 6 puts one run's best before the
+# last point and the other's at it)
+KEEP_BEST = ["agent=pdqn", "env=platform", "runs=2", "seed=6", "agent.learning_starts=16", "agent.batch_size=16",
+             "evaluate.every=30", "evaluate.episodes=2", "evaluate.final_episodes=3", "evaluate.keep_best=true"]
+
+
+def run_keep_best(out, *extra):
+    res = subprocess.run([sys.executable, "-m", "torchparam.run", f"hydra.run.dir={out}", *extra],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def keep_best_run(tmp_path_factory):
+    """One 90-step ``evaluate.keep_best`` training of the deep agent, read by the two tests below."""
+    out = tmp_path_factory.mktemp("keep_best") / "whole"
+    return out, run_keep_best(out, *KEEP_BEST, "steps=90")
+
+
+def test_the_cli_keeps_the_best_policy_of_a_deep_agent(keep_best_run):
     from torchparam.checkpoint import load_checkpoint
     from torchparam.evaluate import load_best_policy
 
-    # the native Platform (a Gymnasium environment cannot be checkpointed, so its resumed runs start new episodes)
-    # (kept small: the native Platform's sub-steps are slow at two runs; seed 6 puts one run's best before the
-    # last point and the other's at it)
-    settings = ["agent=pdqn", "env=platform", "runs=2", "seed=6", "agent.learning_starts=16", "agent.batch_size=16",
-                "evaluate.every=30", "evaluate.episodes=2", "evaluate.final_episodes=3", "evaluate.keep_best=true"]
-
-    def run(out, *extra):
-        res = subprocess.run([sys.executable, "-m", "torchparam.run", f"hydra.run.dir={out}", *extra],
-                             cwd=ROOT, capture_output=True, text=True, timeout=600)
-        assert res.returncode == 0, res.stderr
-        return json.loads((out / "summary.json").read_text())
-
-    s = run(tmp_path / "whole", *settings, "steps=90")
-    d = np.load(tmp_path / "whole" / "metrics.npz")
+    out, s = keep_best_run
+    d = np.load(out / "metrics.npz")
     score = d["eval_greedy_return"]  # [R, 3] (no success_return: by return): each run's earliest maximum
     assert s["best_step_per_run"] == [int(d["eval_step"][np.argmax(row)]) for row in score]
     assert 30 in s["best_step_per_run"] and 90 in s["best_step_per_run"]  # both cases below are exercised
     assert "best_greedy_success" not in s and len(set(score.ravel().tolist())) > 2  # the points do differ
-    state = load_best_policy(tmp_path / "whole" / "metrics.npz")
+    state = load_best_policy(out / "metrics.npz")
     assert {k.split(".")[0] for k in state} == {"q", "actor"} and all(v.shape[0] == 2 for v in state.values())
     # a best at the last point keeps the last policy, one before it another: run by run, against the weights
     # the checkpoint holds at the end (the scores could not say it: the native Platform's runs draw their
     # noise from one generator for as many sub-steps as the longest run needs, so a run's episodes depend on
     # the other runs' policies)
-    last = load_checkpoint(tmp_path / "whole" / "checkpoint.pt")["agent"]["learner"]
+    last = load_checkpoint(out / "checkpoint.pt")["agent"]["learner"]
     learned = [k for k in state if not k.startswith("actor.pass_")]  # the passthrough is fixed
     for r, step in enumerate(s["best_step_per_run"]):
         same = [torch.equal(state[k][r], last[k][r]) for k in learned]
         assert all(same) if step == 90 else not any(same), (r, step)
-    # stopped at 60 and resumed to 90: the same best, the same scores
-    run(tmp_path / "part", *settings, "steps=60")
-    resumed = run(tmp_path / "rest", f"resume={tmp_path / 'part'}", "steps=90")
+
+
+@pytest.mark.slow  # two more trainings of the native Platform's slow sub-steps (about 2 minutes beside a test)
+def test_a_run_stopped_and_resumed_keeps_the_same_best_policy(keep_best_run, tmp_path):
+    from torchparam.evaluate import load_best_policy
+
+    out, s = keep_best_run
+    run_keep_best(tmp_path / "part", *KEEP_BEST, "steps=60")
+    resumed = run_keep_best(tmp_path / "rest", f"resume={tmp_path / 'part'}", "steps=90")
     for key in ("best_step_per_run", "best_greedy_return_per_run", "final_greedy_return_per_run"):
         assert resumed[key] == s[key], key
-    again = load_best_policy(tmp_path / "rest" / "metrics.npz")
+    again, state = load_best_policy(tmp_path / "rest" / "metrics.npz"), load_best_policy(out / "metrics.npz")
     assert all(torch.equal(again[k], state[k]) for k in state)
 
 

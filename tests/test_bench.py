@@ -1,6 +1,8 @@
 """The benchmark runs end to end, and the modes it measures keep their promises (timings are never asserted)."""
 
 import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -168,6 +170,23 @@ def test_compiled_steps_draw_like_eager_steps_and_agree_with_them(explorer):
 def cli(*overrides):
     return subprocess.run([sys.executable, "-m", "torchparam.run", *overrides], cwd=ROOT, capture_output=True,
                           text=True, timeout=600)
+
+
+GPU_SCRIPT = ROOT / ".ci" / "gpu"
+
+
+def test_the_gpu_script_runs_test_files_that_exist():
+    named = re.findall(r"tests/\S+\.py", GPU_SCRIPT.read_text())
+    assert named and all((ROOT / name).is_file() for name in named)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is present")
+def test_the_gpu_script_stops_after_its_first_stage_without_a_device(tmp_path):
+    # with no CUDA device it must say so and stop before installing, testing or benchmarking anything
+    env = dict(os.environ, OUT=str(tmp_path), PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    res = subprocess.run(["bash", str(GPU_SCRIPT)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1 and "torch sees no CUDA device" in res.stdout and "= device: exit 1" in res.stdout
+    assert [p.name for p in tmp_path.iterdir()] == ["device.log"]
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is present")

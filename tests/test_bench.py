@@ -71,10 +71,8 @@ def test_bench_times_the_simulators_alone(tmp_path):
     assert "sub-steps/s" in res.stdout
 
 
-@pytest.mark.parametrize("table, prefix", [("--deep", "deep-"), ("--envs", "env-")])
-def test_the_deep_and_simulator_tables_hold_only_their_rows(monkeypatch, capsys, table, prefix):
-    # without --runs too (the full default table's end-to-end rows are not theirs); each row's process is
-    # stood in for by a failure, so only the rows asked for are read from the commands
+def _stand_in_rows(monkeypatch, row):
+    """Stand ``row(explorer, runs)`` in for every row's process; the commands asked for are kept in order."""
     from torchparam import bench as module
 
     asked, real_run = [], subprocess.run
@@ -82,15 +80,65 @@ def test_the_deep_and_simulator_tables_hold_only_their_rows(monkeypatch, capsys,
     def fake_run(cmd, **kwargs):
         if "--explorer" not in cmd:  # not a row (platform.processor() runs uname)
             return real_run(cmd, **kwargs)
-        asked.append(cmd[cmd.index("--explorer") + 1])
-        return subprocess.CompletedProcess(cmd, 1, "", "stood in")
+        explorer, runs = cmd[cmd.index("--explorer") + 1], int(cmd[cmd.index("--runs") + 1])
+        asked.append((explorer, runs))
+        return row(explorer, runs)
 
     monkeypatch.setattr(module.subprocess, "run", fake_run)
+    return module, asked
+
+
+def _failed_row(explorer, runs):
+    return subprocess.CompletedProcess([], 1, "", "stood in")
+
+
+@pytest.mark.parametrize("table, prefix", [("--deep", "deep-"), ("--envs", "env-")])
+def test_the_deep_and_simulator_tables_hold_only_their_rows(monkeypatch, capsys, table, prefix):
+    # without --runs too (the full default table's end-to-end rows are not theirs); each row's process is
+    # stood in for by a failure, so only the rows asked for are read from the commands
+    module, asked = _stand_in_rows(monkeypatch, _failed_row)
     assert module.main([table]) == 1
     tasks = module.DEEP_TASKS if table == "--deep" else module.ENV_TASKS
-    assert asked == [f"{prefix}{task}" for task in tasks for _ in (1, 3, 10) if table == "--deep"] + \
+    assert [explorer for explorer, _ in asked] == \
+        [f"{prefix}{task}" for task in tasks for _ in (1, 3, 10) if table == "--deep"] + \
         [f"{prefix}{task}" for task in tasks for _ in (1, 10, 100) if table == "--envs"]
     assert "failed: stood in" in capsys.readouterr().out
+
+
+def test_tasks_pick_the_rows_of_the_deep_and_simulator_tables(monkeypatch):
+    module, asked = _stand_in_rows(monkeypatch, _failed_row)
+    assert module.main(["--envs", "--tasks", "platform", "--runs", "1,1000"]) == 1
+    assert module.main(["--deep", "--tasks", "goal"]) == 1
+    assert asked == [("env-platform", 1), ("env-platform", 1000), ("deep-goal", 1), ("deep-goal", 3), ("deep-goal", 10)]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--envs", "--tasks", "soccer"], "--tasks: expected some of platform,goal, got 'soccer'"),
+    (["--deep", "--tasks", ","], "--tasks: expected some of goal,platform, got ','"),
+    (["--tasks", "platform"], "--tasks picks rows of --deep or --envs"),
+])
+def test_bench_refuses_tasks_it_has_no_rows_for(args, message):
+    res = bench(*args)
+    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr
+
+
+def test_the_json_table_keeps_the_rows_measured_before_a_stop(monkeypatch, tmp_path):
+    # the table is written after every row, so a table killed part-way (a time limit) keeps what it measured
+    record = {"explorer": "env-platform", "steps": 5, "agent_steps_per_s": 10.0, "peak_rss_mb": 1.0,
+              "load_avg_1min": 0.0, "steps_per_s": 10.0, "substeps_per_s": 100.0, "device": "cpu"}
+
+    def row(explorer, runs):
+        if runs > 1:
+            raise KeyboardInterrupt  # the stop, during the second row
+        return subprocess.CompletedProcess([], 0, json.dumps({**record, "runs": runs}) + "\n", "")
+
+    module, asked = _stand_in_rows(monkeypatch, row)
+    out = tmp_path / "table.json"
+    with pytest.raises(KeyboardInterrupt):
+        module.main(["--envs", "--tasks", "platform", "--runs", "1,10", "--json", str(out)])
+    assert asked == [("env-platform", 1), ("env-platform", 10)]
+    assert json.loads(out.read_text()) == [{**record, "runs": 1}]
+    assert [p.name for p in tmp_path.iterdir()] == ["table.json"]  # no temporary file left
 
 
 def test_bench_refuses_the_deep_and_the_simulator_tables_together():

@@ -40,7 +40,8 @@ def _platform_actions(runs: int, steps: int, seed: int) -> list[ParamAction]:
 
 def test_native_platform_on_cuda_follows_the_cpu_without_noise():
     # the deterministic dynamics (noise=False), float64, the same actions: CUDA runs every sub-step in full
-    # (no CPU skips) and divides by DT as the CPU does, so the trajectories agree to rounding
+    # (no CPU skips) and may turn a division by DT into a product with its inverse (an ulp apart), so the
+    # trajectories agree to rounding and every run ends its actions at the same sub-steps
     runs = 6
     cpu = BatchedPlatform(runs, dtype=torch.float64, noise=False)
     gpu = BatchedPlatform(runs, dtype=torch.float64, noise=False, device="cuda")
@@ -149,19 +150,27 @@ def _cli(tmp_path: Path, *overrides: str) -> dict:
     return json.loads((tmp_path / "summary.json").read_text())
 
 
+def _updates(run_dir: Path) -> int:
+    """The learner's update count in the run's final checkpoint."""
+    state = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+    return int(state["agent"]["learner"]["_extra_state"]["updates"])
+
+
 @pytest.mark.parametrize("task", [
     ["experiment=bench_platform"],  # Gymnasium copies on the CPU feeding a learner on the GPU
     ["agent=pdqn", "env=platform", "explorer=epsilon_ou_uniform", "evaluate.success_return=0.999"],  # all on the GPU
 ], ids=["gym", "native"])
 def test_platform_agent_trains_and_evaluates_on_cuda(tmp_path, task):
-    s = _cli(tmp_path, *task, "runs=3", "steps=300", "evaluate.every=150", "evaluate.episodes=2",
-             "evaluate.final_episodes=5")
+    # learning from step 64 (the agent's default waits 500 steps), so that the GPU updates too
+    s = _cli(tmp_path, *task, "runs=3", "steps=300", "agent.learning_starts=64", "agent.batch_size=32",
+             "evaluate.every=150", "evaluate.episodes=2", "evaluate.final_episodes=5")
     assert s["status"] == "ok" and s["env_steps"] == 300
     assert len(s["final_greedy_return_per_run"]) == 3
     assert all(0.0 <= r <= 1.0 + 1e-6 for r in s["final_greedy_return_per_run"])
     assert all(0.0 <= x <= 1.0 for x in s["final_greedy_success_per_run"])
     curve = np.load(tmp_path / "metrics.npz")["eval_greedy_return"]
     assert curve.shape == (3, 2) and np.isfinite(curve).all()
+    assert _updates(tmp_path) == 300 - 64 + 1  # one update a step from the 64th transition on
 
 
 def test_goal_preset_trains_and_evaluates_on_cuda(tmp_path):
@@ -169,3 +178,4 @@ def test_goal_preset_trains_and_evaluates_on_cuda(tmp_path):
              "evaluate.final_episodes=5")
     assert s["status"] == "ok" and s["env_steps"] == 300
     assert all(0.0 <= x <= 1.0 for x in s["final_greedy_success_per_run"])
+    assert _updates(tmp_path) == 300 - 128 + 1  # the preset learns from its 128th transition on

@@ -26,6 +26,7 @@ step-loop row.
     python -m torchparam.bench --e2e --preset fig1d --e2e-runs 100 --e2e-steps 2000
     python -m torchparam.bench --deep                            # ms per minibatch update of the deep presets
     python -m torchparam.bench --envs                            # the simulators alone, random actions
+    python -m torchparam.bench --envs --tasks platform --device cuda   # the native Platform only, on a GPU
 
 The ``--envs`` rows time the environments without an agent: ``env-platform`` is the native
 ``BatchedPlatform`` (R copies on the run axis, on ``--device``), ``env-goal`` is R ``GoalEnv`` copies
@@ -447,11 +448,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--envs", action="store_true",
                         help="only the simulator rows: the native Platform and Goal under random actions "
                              "(--steps macro steps, default 200; --runs run counts, default 1,10,100)")
+    parser.add_argument("--tasks", default=None,
+                        help="comma-separated tasks of the --deep or --envs rows (default: all; "
+                             f"--deep: {','.join(DEEP_TASKS)}, --envs: {','.join(ENV_TASKS)})")
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--explorer", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.deep and args.envs:
         parser.error("--deep and --envs are separate tables: give one of them")
+    known = DEEP_TASKS if args.deep else ENV_TASKS
+    if args.tasks is not None and not args.one:
+        if not (args.deep or args.envs):
+            parser.error("--tasks picks rows of --deep or --envs: give one of them")
+        tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+        unknown = [t for t in tasks if t not in known]
+        if unknown or not tasks:
+            parser.error(f"--tasks: expected some of {','.join(known)}, got {args.tasks!r}")
+    else:
+        tasks = list(known)
     args.steps = args.steps or (300 if args.deep else 200 if args.envs else default_steps(args.quick))
     if args.one:
         args.runs = int(args.runs)
@@ -479,10 +493,10 @@ def main(argv: list[str] | None = None) -> int:
     rows += [] if only else [(ex, r) for ex in args.explorers.split(",") for r in runs]
     if args.deep:
         deep_runs = [int(r) for r in args.runs.split(",")] if args.runs else [1, 3, 10]
-        rows += [(f"deep-{task}", r) for task in DEEP_TASKS for r in deep_runs]
+        rows += [(f"deep-{task}", r) for task in tasks for r in deep_runs]
     if args.envs:
         env_runs = [int(r) for r in args.runs.split(",")] if args.runs else [1, 10, 100]
-        rows += [(f"env-{task}", r) for task in ENV_TASKS for r in env_runs]
+        rows += [(f"env-{task}", r) for task in tasks for r in env_runs]
     default_table = not (only or args.quick or args.side_by_side or args.runs
                          or args.explorers != ",".join(EXPLORERS))
     if args.e2e or (default_table and not args.no_e2e):
@@ -517,9 +531,18 @@ def main(argv: list[str] | None = None) -> int:
             rec["e2e_vs_step_loop"] = rec["agent_steps_per_s"] / loop["agent_steps_per_s"]
         records.append(rec)
         print(row_line(rec), flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(records, indent=1))
+        if args.json:  # after every row, whole or not at all: a table stopped part-way keeps the rows it measured
+            _write_records(args.json, records)
+    if args.json and not records:
+        _write_records(args.json, records)
     return 1 if failed else 0
+
+
+def _write_records(path: Path, records: list[dict[str, Any]]) -> None:
+    from torchparam.atomic import write_atomically
+
+    data = json.dumps(records, indent=1).encode()
+    write_atomically(path, lambda f: f.write(data), sync=False)
 
 
 if __name__ == "__main__":

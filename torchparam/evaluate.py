@@ -183,7 +183,8 @@ class GreedyEvaluation(Sink):
     def _returns(self, exp: Experiment, episodes: int) -> Tensor:
         if self._env is None:
             self._env = self.make_env()
-        generator = torch.Generator(device="cpu").manual_seed((self.seed * 1_000_003 + exp.t) % 2**63)
+        # on the run's device, where the greedy episodes draw (the native Platform's noise on a GPU)
+        generator = torch.Generator(device=exp.generator.device).manual_seed((self.seed * 1_000_003 + exp.t) % 2**63)
         return evaluate_greedy(exp.agent, self._env, episodes, generator, max_steps=self.max_steps)
 
     def on_steps(self, exp: Experiment, t0: int, n: int) -> None:

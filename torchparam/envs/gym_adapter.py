@@ -291,8 +291,9 @@ class GymAdapter(TensorEnv):
     def reset(self, generator: torch.Generator | None = None) -> Tensor:
         """Reset every copy (copy i with seed ``seed + i``); returns ``[R, S]`` observations."""
         seed = self.seed
-        if seed is None:
-            seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator).item())
+        if seed is None:  # drawn where the generator lives: a CUDA run's generator is on its device
+            where = None if generator is None else generator.device
+            seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator, device=where).item())
         obs, self.last_info = self.vec.reset(seed=seed)
         self._return.zero_()
         self._length.zero_()

@@ -121,7 +121,7 @@ def hydra_at_conf(monkeypatch):
         yield
 
 
-#: the benchmark log's 68 commands take half a minute: with the reproduction tests (pytest -m slow)
+#: the benchmark log's commands (about 70) take half a minute: with the reproduction tests (pytest -m slow)
 SLOW = {"BENCHMARKS.md"}
 
 

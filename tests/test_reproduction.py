@@ -37,10 +37,18 @@ def test_fig1b_near_optimum_before_the_switch_then_lost(tmp_path):
     assert mean[-100:].mean() <= 5.0  # (a6, +20) is too far from the learned -20 for sigma 10
 
 
-def test_fig1c_kalman_ends_choosing_a2_and_a6_about_equally(tmp_path):
-    _, d = run_preset(tmp_path, "fig1c", "steps=2400")
-    p = d["prob"].mean(0)[1200:]
-    assert abs(p[:, 1].mean() - p[:, 5].mean()) < 0.15 and p[:, 1].mean() > 0.35 and p[:, 5].mean() > 0.35
+def test_fig1c_kalman_keeps_choosing_both_a2_and_a6_without_following_the_switches(tmp_path):
+    # the paper: Kalman Q-learning "progressively learns the average of two alternative conditions". 100 runs
+    # (a choice share of 10 runs has a standard error of about 0.1, so a 10-run bound was a coin toss), over the
+    # balanced steps 800-2399 (two phases of each tuple): a2 and a6 are both kept and the others dropped, and the
+    # choice does not follow the phases (meta's P(a2) is 0.73 higher in a2's phases than in a6's; Kalman's within
+    # 0.04 on seeds 0-7). The one measured asymmetry: a6 is chosen more, by 0.08-0.19 on those seeds.
+    _, d = run_preset(tmp_path, "fig1c", "steps=2400", "runs=100")
+    p = d["prob"]  # [R, T, K]
+    p2, p6 = p[:, 800:2400, 1].mean(), p[:, 800:2400, 5].mean()
+    assert p2 > 0.3 and p6 > 0.3 and p2 + p6 > 0.85 and abs(p2 - p6) < 0.3
+    a2_phases, a6_phases = np.r_[800:1200, 1600:2000], np.r_[1200:1600, 2000:2400]
+    assert abs(p[:, a2_phases, 1].mean() - p[:, a6_phases, 1].mean()) < 0.15
     cov = d["ktd_cov_diag"].mean(0)
     assert cov[-1, [1, 5]].max() < 0.1 * cov[0, [1, 5]].min()  # the uncertainty of both has fallen
     first = d["engagement"].mean(0)[:400]

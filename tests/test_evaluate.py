@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -50,13 +51,14 @@ def test_greedy_returns_sum_each_episodes_rewards_run_by_run():
     assert evaluate_greedy(Always(3, 0), Countdown(3), episodes=2).abs().sum() == 0
 
 
-def test_the_sink_scores_success_and_keeps_a_curve_that_a_resume_continues():
-    class Exp:
-        def __init__(self):
-            self.agent, self.t, self.generator = Always(2, 1), 0, torch.Generator()  # as an Experiment has
+def _experiment(agent, t: int = 0) -> SimpleNamespace:
+    """What the evaluation sink reads of an Experiment: its agent, step count and generator."""
+    return SimpleNamespace(agent=agent, t=t, generator=torch.Generator())
 
+
+def test_the_sink_scores_success_and_keeps_a_curve_that_a_resume_continues():
     ev = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, episodes=3, final_episodes=5, success_return=2.0)
-    exp = Exp()
+    exp = _experiment(Always(2, 1))
     for t0 in range(0, 30, 5):
         exp.t = t0 + 5
         ev.on_steps(exp, t0, 5)
@@ -104,7 +106,7 @@ def test_a_resume_refuses_a_saved_curve_of_the_wrong_shape(change, match):
 @pytest.mark.parametrize("status", ["interrupted", "failed"])
 def test_an_interrupted_or_failed_run_reports_no_final_score(status):
     ev = GreedyEvaluation(lambda: Countdown(1), seed=0, final_episodes=5)
-    exp = type("Exp", (), {"agent": Always(1, 1), "t": 7, "generator": torch.Generator()})()
+    exp = _experiment(Always(1, 1), t=7)
     ev.on_end(exp, status)
     assert ev.results == {"env_steps": 7}
 
@@ -144,7 +146,6 @@ def test_the_cli_writes_the_curve_and_the_final_greedy_scores(tmp_path):
 
 
 def test_each_curve_point_reaches_tensorboard_when_it_is_taken_not_at_the_end():
-    from types import SimpleNamespace
 
     from torchparam.sinks import TensorBoard
 
@@ -198,7 +199,7 @@ def _curve(ev, exp, weights):
 
 
 def test_keep_best_keeps_each_learners_earliest_best_point_and_scores_it_at_the_end():
-    exp = type("Exp", (), {"agent": Weighted(2, [0, 0]), "t": 0, "generator": torch.Generator()})()
+    exp = _experiment(Weighted(2, [0, 0]))
     ev = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, episodes=2, final_episodes=3, success_return=1.0,
                           keep_best=True)
     # action 1 scores (return = episode length >= 1), action 0 never: run 0 is best at 10, run 1 at 20; the
@@ -227,8 +228,7 @@ def test_keep_best_keeps_each_learners_earliest_best_point_and_scores_it_at_the_
 
 
 def test_keep_best_ranks_by_return_without_success_and_by_the_learners_runs_in_shared_mode():
-    # one learner for both runs
-    exp = type("Exp", (), {"agent": Weighted(2, [0]), "t": 0, "generator": torch.Generator()})()
+    exp = _experiment(Weighted(2, [0]))  # one learner for both runs
     ev = GreedyEvaluation(lambda: Countdown(2), seed=0, every=10, episodes=1, final_episodes=2, keep_best=True)
     _curve(ev, exp, [[1], [0]])
     assert ev.best_step.tolist() == [10] and ev.best_score.tolist() == [1.5]  # the mean return of its 2 runs
@@ -246,7 +246,7 @@ def test_keep_best_is_refused_without_a_curve_or_without_weights_to_keep():
     with pytest.raises(ConfigError, match="evaluate.keep_best must be true or false, got 'yes'"):
         GreedyEvaluation(lambda: Countdown(1), seed=0, every=10, keep_best="yes")
     ev = GreedyEvaluation(lambda: Countdown(1), seed=0, every=10, keep_best=True)
-    exp = type("Exp", (), {"agent": Always(1, 1), "t": 10, "generator": torch.Generator()})()
+    exp = _experiment(Always(1, 1), t=10)
     with pytest.raises(ConfigError, match="evaluate.keep_best keeps a deep agent's weights.*Always has no policy"):
         ev.on_steps(exp, 0, 10)
     with pytest.raises(CheckpointError, match="no best_policy.* weights: the run did not set evaluate.keep_best"):

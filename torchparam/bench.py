@@ -507,6 +507,8 @@ def main(argv: list[str] | None = None) -> int:
           f"library rows: median of {args.rounds} rounds")
     print(f"{'explorer':>13} {'runs':>6} {'steps':>6} {'agent-steps/s':>15} {'peak RSS MB':>12} {'load':>6}")
     records: list[dict[str, Any]] = []
+    if args.json:  # the table is written now and after every row, whole or not at all: a table stopped
+        _write_records(args.json, records)  # part-way keeps the rows it measured
     failed = 0
     for explorer, r in rows:
         # a fresh process per row: peak memory is per configuration, and rows share no caches
@@ -531,10 +533,8 @@ def main(argv: list[str] | None = None) -> int:
             rec["e2e_vs_step_loop"] = rec["agent_steps_per_s"] / loop["agent_steps_per_s"]
         records.append(rec)
         print(row_line(rec), flush=True)
-        if args.json:  # after every row, whole or not at all: a table stopped part-way keeps the rows it measured
+        if args.json:
             _write_records(args.json, records)
-    if args.json and not records:
-        _write_records(args.json, records)
     return 1 if failed else 0
 
 
